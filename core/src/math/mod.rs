@@ -1,0 +1,45 @@
+//! Numbers, vectors and random numbers shared by every model.
+//!
+//! The appearance models are written once, generic over [`Real`], so that the same code
+//! gives plain values (`f64`) and forward-mode derivatives ([`Dual`]). Forward mode keeps
+//! memory constant however long a light path is, which is what the layered model needs
+//! (the paper's reverse-mode graph for 32-bounce paths was its bottleneck, Sec. 7).
+
+mod dual;
+mod real;
+mod rng;
+mod vec3;
+
+pub use dual::Dual;
+pub use real::Real;
+pub use rng::Sampler;
+pub use vec3::V3;
+
+/// `(e^x − 1) / x`, stable near `x = 0` (its limit there is 1).
+///
+/// Every closed-form integral of an exponential over an interval in this crate is written
+/// as `length · exprel(rate · length)`, which stays finite when the rate vanishes.
+pub fn exprel<T: Real>(x: T) -> T {
+    if x.val().abs() < 1e-4 {
+        // 1 + x/2 + x²/6 + x³/24: truncation error below 1e-17 for |x| < 1e-4.
+        T::cst(1.0) + x * (T::cst(0.5) + x * (T::cst(1.0 / 6.0) + x * T::cst(1.0 / 24.0)))
+    } else {
+        (x.exp() - T::cst(1.0)) / x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exprel_matches_definition_and_limit() {
+        for &x in &[-30.0, -2.0, -1e-3, -1e-5, 0.0, 1e-6, 1e-3, 0.5, 3.0] {
+            let want = if x == 0.0 { 1.0 } else { (x as f64).exp_m1() / x };
+            assert!((exprel(x) - want).abs() <= 1e-12 * want.abs().max(1.0), "x = {x}");
+        }
+        // Derivative of exprel at 0 is 1/2.
+        let d = exprel(Dual::<1>::var(0.0, 0));
+        assert!((d.d[0] - 0.5).abs() < 1e-12);
+    }
+}

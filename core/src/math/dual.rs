@@ -136,6 +136,7 @@ impl<const N: usize> MulAssign for Dual<N> {
 }
 
 impl<const N: usize> Real for Dual<N> {
+    const DIFFERENTIABLE: bool = true;
     #[inline]
     fn cst(v: f64) -> Self {
         Self { v, d: [0.0; N] }

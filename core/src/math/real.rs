@@ -26,6 +26,9 @@ pub trait Real:
     + MulAssign
     + 'static
 {
+    /// Whether the type carries derivatives. Estimators use it to skip computing
+    /// derivative-only factors (ratios whose value is exactly 1) for plain `f64`.
+    const DIFFERENTIABLE: bool;
     /// A constant (all derivatives zero).
     fn cst(v: f64) -> Self;
     /// The value, without derivatives.
@@ -67,6 +70,7 @@ pub trait Real:
 }
 
 impl Real for f64 {
+    const DIFFERENTIABLE: bool = false;
     #[inline]
     fn cst(v: f64) -> Self {
         v

@@ -194,11 +194,12 @@ impl RoughDielectric<f64> {
         if a.z * b.z <= 0.0 {
             return 0.0;
         }
-        let Some(h) = self.reflection_half(a, b) else {
+        let (ao, bo) = orient(a, b);
+        let h = (ao + bo).normalize();
+        if h.z.is_nan() || h.z <= 0.0 {
             return 0.0;
-        };
-        let (ao, ho) = orient(a, h);
-        ggx::pdf_vndf(ao, ho, self.alpha) / (4.0 * ao.dot(ho).abs())
+        }
+        ggx::pdf_vndf(ao, h, self.alpha) / (4.0 * ao.dot(h))
     }
 
     /// Sample refraction only: weight `(n_a / n_b) (1 − F(a·m)) G1(b, m)`; `None` on total
@@ -223,29 +224,32 @@ impl RoughDielectric<f64> {
         if a.z * b.z >= 0.0 {
             return 0.0;
         }
-        let Some(h) = self.refraction_half(a, b) else {
-            return 0.0;
-        };
         let (n_a, n_b) = self.indices(a.z);
-        let (ah, bh) = (a.dot(h), b.dot(h));
-        if ah * a.z <= 0.0 || bh * b.z <= 0.0 {
+        let (ao, bo) = orient(a, b);
+        let hs = -(ao * n_a + bo * n_b);
+        if hs.length() < 1e-12 {
             return 0.0;
         }
-        let (ao, ho) = orient(a, h);
+        let h = hs.normalize();
+        let h = if h.z < 0.0 { -h } else { h };
+        let (ah, bh) = (ao.dot(h), bo.dot(h));
+        if ah <= 0.0 || bh >= 0.0 {
+            return 0.0;
+        }
         let denom = n_a * ah + n_b * bh;
-        ggx::pdf_vndf(ao, ho, self.alpha) * n_b * n_b * bh.abs() / (denom * denom)
+        ggx::pdf_vndf(ao, h, self.alpha) * n_b * n_b * bh.abs() / (denom * denom)
     }
 }
 
-/// `a` and `h` mirrored together so that `a` is in the upper hemisphere.
-fn orient(a: V3<f64>, h: V3<f64>) -> (V3<f64>, V3<f64>) {
+/// `a` and `b` mirrored together so that `a` is in the upper hemisphere: the lower side
+/// of the boundary seen as an upper side (GGX is isotropic and symmetric).
+fn orient(a: V3<f64>, b: V3<f64>) -> (V3<f64>, V3<f64>) {
     if a.z < 0.0 {
-        (a.flip_z(), h.flip_z())
+        (a.flip_z(), b.flip_z())
     } else {
-        (a, h)
+        (a, b)
     }
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -272,12 +276,15 @@ mod tests {
 
     #[test]
     fn sample_weight_matches_eval_over_pdf() {
-        let i = RoughDielectric::new(0.4, 1.5);
         let mut s = Sampler::new(1, 0);
-        for a in [dir(40.0, 30.0), dir(150.0, 200.0), dir(85.0, 0.0)] {
+        for (i, a) in [1.5, 1.0 / 1.45].iter().flat_map(|&eta| {
+            [dir(40.0, 30.0), dir(150.0, 200.0), dir(85.0, 0.0)]
+                .map(|a| (RoughDielectric::new(0.4, eta), a))
+        }) {
             for _ in 0..200 {
                 let u = [s.next_f64(), s.next_f64(), s.next_f64()];
                 if let Some(smp) = i.sample(a, u) {
+                    assert!(smp.pdf > 0.0 && smp.pdf.is_finite());
                     let want = i.eval(a, smp.dir) * smp.dir.z.abs() / smp.pdf;
                     assert!(
                         (smp.weight - want).abs() <= 1e-9 * want.max(1e-9),
@@ -289,10 +296,12 @@ mod tests {
                 }
                 let u2 = [u[0], u[1]];
                 if let Some((b, w)) = i.sample_refraction(a, u2) {
+                    assert!(i.pdf_refraction(a, b) > 0.0 && i.pdf_refraction(a, b).is_finite());
                     let want = i.eval(a, b) * b.z.abs() / i.pdf_refraction(a, b);
                     assert!((w - want).abs() <= 1e-9 * want.max(1e-9));
                 }
                 if let Some((b, w)) = i.sample_reflection(a, u2) {
+                    assert!(i.pdf_reflection(a, b) > 0.0 && i.pdf_reflection(a, b).is_finite());
                     let want = i.eval(a, b) * b.z.abs() / i.pdf_reflection(a, b);
                     assert!((w - want).abs() <= 1e-9 * want.max(1e-9));
                 }

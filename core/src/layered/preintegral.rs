@@ -87,7 +87,8 @@ mod tests {
     use crate::math::Dual;
 
     /// Midpoint quadrature of the integrand, an independent check of the closed form.
-    fn brute(s0: f64, deeper: bool, mu: f64, exit: Exit, mu_e: f64, t: f64, a: f64, b: f64) -> f64 {
+    #[allow(clippy::too_many_arguments)]
+    fn brute(s0: f64, mu: f64, exit: Exit, mu_e: f64, t: f64, a: f64, b: f64) -> f64 {
         let n = 200_000;
         let h = (b - a) / n as f64;
         (0..n)
@@ -114,7 +115,7 @@ mod tests {
                 // μ = μₑ exercises the removable singularity of Eq. 6.
                 for &(mu, mu_e) in &[(0.3, 0.8), (0.7, 0.7), (0.05, 0.9), (1.0, 0.02)] {
                     let got = segment_piece(s0, deeper, mu, exit, mu_e, t, a, b);
-                    let want = brute(s0, deeper, mu, exit, mu_e, t, a, b);
+                    let want = brute(s0, mu, exit, mu_e, t, a, b);
                     assert!(
                         (got - want).abs() <= 1e-6 * want.abs().max(1e-12),
                         "{deeper} {exit:?} μ={mu} μe={mu_e}: {got} vs {want}"

@@ -176,11 +176,14 @@ impl<T: Real> Walk<'_, T> {
         }
 
         // Entry refraction.
-        let (mut d, mut w, mut k) = if matched {
-            (-wi, T::cst(1.0), 0)
+        // `w0` is the weight at the sampled values: Russian roulette looks only at it, so
+        // that the path (and the random numbers it draws) does not depend on the
+        // parameters' derivatives or on where they are evaluated.
+        let (mut d, mut w, mut w0, mut k) = if matched {
+            (-wi, T::cst(1.0), 1.0, 0)
         } else {
             match entry0.sample_refraction(wi, self.rng.next_2d()) {
-                Some((b, wt)) => (b, ratio(entry, entry0, wi, b, wt, true), 1),
+                Some((b, wt)) => (b, ratio(entry, entry0, wi, b, wt, true), wt, 1),
                 None => return,
             }
         };
@@ -190,7 +193,7 @@ impl<T: Real> Walk<'_, T> {
 
         loop {
             let mu = d.z.abs();
-            if mu < 1e-12 || w.val() == 0.0 {
+            if mu < 1e-12 || w0 == 0.0 {
                 return;
             }
             let deeper = d.z < 0.0;
@@ -237,6 +240,7 @@ impl<T: Real> Walk<'_, T> {
                     return;
                 };
                 w *= ratio(iface, iface0, a, b, wr, false);
+                w0 *= wr;
                 d = b;
                 k += 1;
                 u = if deeper { 2.0 } else { 0.0 };
@@ -254,6 +258,7 @@ impl<T: Real> Walk<'_, T> {
                 } else {
                     w *= slab.albedo[l];
                 }
+                w0 *= slab0.albedo[l];
                 k += 1;
                 u = u_new;
                 if !preint && k + self.n_if <= max {
@@ -263,12 +268,13 @@ impl<T: Real> Walk<'_, T> {
                     return;
                 }
                 if k >= RR_START {
-                    let q = w.val().abs().min(1.0);
+                    let q = w0.abs().min(1.0);
                     if q < 0.5 {
                         if self.rng.next_f64() >= q {
                             return;
                         }
                         w = w / q;
+                        w0 /= q;
                     }
                 }
                 let d_new = hg::sample(d, slab0.g[l], self.rng.next_2d());

@@ -10,6 +10,7 @@
 //! - this module: batches of samples, split into fixed chunks so that results are
 //!   reproducible for a seed whatever the number of threads.
 
+pub mod albedo_map;
 pub mod preintegral;
 pub mod slab;
 pub mod walk;

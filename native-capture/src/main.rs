@@ -24,12 +24,15 @@ struct Cli {
 enum Command {
     /// Evaluate a model's BSDF for a batch of direction pairs (cli.md).
     Bsdf(cmd::bsdf::Args),
+    /// Benchmarks (`lamina bench bsdf`): figures for BENCHMARKS.md.
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -44,7 +44,13 @@ pub struct AlbedoMap {
 impl AlbedoMap {
     /// Tabulate `d(c)` on `nodes` albedos for the channel `p` (its albedo for `target` is
     /// replaced), with `samples` paths per node.
-    pub fn new(p: &ChannelParams<f64>, target: Target, nodes: usize, samples: usize, seed: u64) -> Self {
+    pub fn new(
+        p: &ChannelParams<f64>,
+        target: Target,
+        nodes: usize,
+        samples: usize,
+        seed: u64,
+    ) -> Self {
         let nodes = nodes.max(3);
         // Denser near 1, where multiple scattering makes d(c) steep: c = 1 − (1 − x)².
         let albedo: Vec<f64> = (0..nodes)
@@ -114,7 +120,13 @@ fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
 /// Reflectance averaged over cosine-weighted incidence on one side, with a limit on the
 /// path length. The same seed gives the same incident directions and random numbers
 /// for every albedo (common random numbers).
-fn mean_reflectance(p: &ChannelParams<f64>, back_side: bool, max_bounces: u32, samples: usize, seed: u64) -> f64 {
+fn mean_reflectance(
+    p: &ChannelParams<f64>,
+    back_side: bool,
+    max_bounces: u32,
+    samples: usize,
+    seed: u64,
+) -> f64 {
     let slab = Slab::new(p);
     let cfg = WalkConfig {
         estimator: Estimator::Preintegrated,
@@ -128,7 +140,11 @@ fn mean_reflectance(p: &ChannelParams<f64>, back_side: bool, max_bounces: u32, s
         let [u1, u2] = rng.next_2d();
         let r = u1.sqrt();
         let z = (1.0 - u1).max(0.0).sqrt();
-        let wi = V3::new(r * (2.0 * PI * u2).cos(), r * (2.0 * PI * u2).sin(), if back_side { -z } else { z });
+        let wi = V3::new(
+            r * (2.0 * PI * u2).cos(),
+            r * (2.0 * PI * u2).sin(),
+            if back_side { -z } else { z },
+        );
         sum += walk::sample(&slab, &slab, wi, Query::Albedo, cfg, &mut rng)[side];
     }
     sum / samples.max(1) as f64
@@ -154,7 +170,11 @@ mod tests {
         assert!(map.diffuse.windows(2).all(|w| w[1] >= w[0]));
         // Strictly increasing overall, and well below the identity (paper Fig. 6).
         assert!(map.diffuse[map.diffuse.len() - 1] > map.diffuse[1] + 0.2);
-        assert!(map.forward(0.8) < 0.8 - 0.1, "d(0.8) = {}", map.forward(0.8));
+        assert!(
+            map.forward(0.8) < 0.8 - 0.1,
+            "d(0.8) = {}",
+            map.forward(0.8)
+        );
         for &d in &[0.05, 0.15, 0.3] {
             let c = map.invert(d);
             assert!((map.forward(c) - d).abs() < 1e-9, "round trip at {d}");
@@ -176,7 +196,10 @@ mod tests {
             let r0 = mean_reflectance(&q, false, 1, 40_000, 99);
             let r = mean_reflectance(&q, false, 4096, 40_000, 99);
             let got = (r - r0) / (1.0 - r0);
-            assert!((got - d).abs() < 0.015, "target {d}, mapped albedo {c}, got {got}");
+            assert!(
+                (got - d).abs() < 0.015,
+                "target {d}, mapped albedo {c}, got {got}"
+            );
         }
     }
 }

@@ -76,6 +76,12 @@ fn cases() -> Vec<Case> {
             wi: dir(20.0, 0.0),
             wo: dir(130.0, 0.0),
         },
+        Case {
+            name: "thin dark, index-matched",
+            params: layered::LayeredParams { ior: 1.0, ..thin },
+            wi: dir(20.0, 0.0),
+            wo: dir(130.0, 0.0),
+        },
     ]
 }
 

@@ -10,7 +10,10 @@
 
 pub mod bsdf;
 pub mod bundle;
+pub mod examples;
+pub mod geometry;
 pub mod image;
 pub mod layered;
 pub mod material;
 pub mod math;
+pub mod rig;

@@ -151,7 +151,8 @@ pub fn validate_rig(m: &Manifest, source_name: &str) -> Result<(), RigError> {
             return Err(bad(format!("lights[{k}].position"), "not finite".into()));
         }
         let n = l.axis.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if !((n - 1.0).abs() <= AXIS_TOL) {
+        let unit = (n - 1.0).abs() <= AXIS_TOL; // false for NaN too
+        if !unit {
             return Err(bad(
                 format!("lights[{k}].axis"),
                 format!("not a unit vector (length {n})"),

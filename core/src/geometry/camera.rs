@@ -284,11 +284,13 @@ impl Camera {
     /// ([`Camera::in_image`]).
     pub fn project(&self, p_world: DVec3) -> Option<DVec2> {
         let pc = self.camera_from_world.transform_point3(p_world);
-        if !(pc.z > 0.0) {
+        let in_front = pc.z > 0.0; // false for NaN too
+        if !in_front {
             return None;
         }
         let n = DVec2::new(pc.x / pc.z, pc.y / pc.z);
-        if !(n.length_squared() <= self.r2_max) {
+        let imaged = n.length_squared() <= self.r2_max;
+        if !imaged {
             return None;
         }
         let d = self.distort(n);

@@ -431,7 +431,8 @@ impl Heightfield {
         let o = x + normal * (side * self.eps_mm);
         let d = p - o;
         let len = d.length();
-        if !(len > 2.0 * self.eps_mm) {
+        let long_enough = len > 2.0 * self.eps_mm; // false for NaN too
+        if !long_enough {
             return false;
         }
         let ray = Ray {
@@ -456,7 +457,7 @@ impl Heightfield {
         } else {
             (self.surf_lo, self.surf_hi)
         };
-        if !(zl <= zh) {
+        if zl > zh || !ray.origin.is_finite() || !ray.dir.is_finite() {
             return None;
         }
         // The ray in grid coordinates; t is unchanged (world mm along the ray).
@@ -476,7 +477,7 @@ impl Heightfield {
         let (a, b) = slab(oz, dz, zl - self.eps_mm, zh + self.eps_mm);
         t0 = t0.max(a);
         t1 = t1.min(b);
-        if !(t0 <= t1) {
+        if t0 > t1 || t0.is_nan() || t1.is_nan() {
             return None;
         }
 
@@ -528,7 +529,7 @@ impl Heightfield {
             let (ay, by) = inv.y(y0, y0 + span);
             let ta = t_lo.max(ax).max(ay);
             let tb = t_hi.min(bx).min(by);
-            if !(ta <= tb) {
+            if ta > tb {
                 continue;
             }
             let k = iy * lvl.nx + ix;

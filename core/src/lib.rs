@@ -11,6 +11,7 @@
 pub mod bsdf;
 pub mod bundle;
 pub mod image;
+pub mod imageio;
 pub mod layered;
 pub mod material;
 pub mod math;

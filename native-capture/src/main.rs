@@ -10,7 +10,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "lamina", version, about = "Relightable materials of thin translucent objects")]
+#[command(
+    name = "lamina",
+    version,
+    about = "Relightable materials of thin translucent objects"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,12 +24,15 @@ struct Cli {
 enum Command {
     /// Evaluate a model's BSDF for a batch of direction pairs (cli.md).
     Bsdf(cmd::bsdf::Args),
+    /// Check a bundle or material against bundle.md, printing every problem (cli.md).
+    Validate(cmd::validate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
+        Command::Validate(a) => cmd::validate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

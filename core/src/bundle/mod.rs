@@ -1,6 +1,7 @@
 //! The capture bundle (`bundle.md`): a manifest, one HDR image per (camera, light) pair,
 //! a mask per camera, and optionally the raw exposure series.
 
+pub mod io;
 pub mod manifest;
 
 pub use manifest::{CameraSpec, CaptureSpec, LightSpec, Manifest, ObjectPlane, Side};

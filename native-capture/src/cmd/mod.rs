@@ -1,3 +1,4 @@
 //! One module per sub-command.
 
 pub mod bsdf;
+pub mod validate;

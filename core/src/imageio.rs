@@ -93,6 +93,13 @@ fn exr_header(bytes: &[u8]) -> Result<ExrHeader, CodecError> {
     Ok((w, h, channels))
 }
 
+/// The size of an EXR's first layer, from its header alone (nothing decoded), after
+/// checking the size limits: lets a reader compare it with what it expects before
+/// allocating pixels.
+pub fn exr_size(bytes: &[u8]) -> Result<(usize, usize), CodecError> {
+    exr_header(bytes).map(|(w, h, _)| (w, h))
+}
+
 fn channel_list(channels: &[(String, exr::meta::attribute::SampleType)]) -> String {
     channels
         .iter()

@@ -1039,3 +1039,34 @@ fn material_zip_with_unsafe_entry() {
     assert!(matches!(e, BundleError::UnsafePath { .. }), "{e}");
     assert_names(&e.to_string(), &["material archive", "../../x.exr"]);
 }
+
+// ------------------------------------------------------------ no panic on garbage
+
+/// Random byte corruptions of a valid archive, EXR and PNG (fixed seed): every one must
+/// come back as `Ok` or as an error, never as a panic.
+#[test]
+fn corrupted_inputs_never_panic() {
+    use rand_core::{RngCore, SeedableRng};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+    let files = bundle_files();
+    let zip = io::write_bundle_zip(&tiny_bundle()).unwrap();
+    let exr = files["images/front0_f0.exr"].clone();
+    let png = files["masks/front0.png"].clone();
+    let mut mutate = |src: &[u8]| {
+        let mut b = src.to_vec();
+        let flips = 1 + rng.next_u32() as usize % 8;
+        for _ in 0..flips {
+            let i = rng.next_u32() as usize % b.len();
+            b[i] = rng.next_u32() as u8;
+        }
+        if rng.next_u32() % 4 == 0 {
+            b.truncate(rng.next_u32() as usize % b.len());
+        }
+        b
+    };
+    for _ in 0..300 {
+        let _ = io::read_bundle_zip(&mutate(&zip));
+        let _ = imageio::decode_exr_rgb(&mutate(&exr));
+        let _ = imageio::decode_png_gray8(&mutate(&png));
+    }
+}

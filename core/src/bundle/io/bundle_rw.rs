@@ -492,6 +492,20 @@ fn load_image(
         })?;
         return Ok(None);
     };
+    // Compare the header's size with the camera's before allocating any pixels.
+    if let (Ok((w, h)), Some((size, by))) = (imageio::exr_size(bytes), camera_size(m, &c.camera)) {
+        if (w, h) != size {
+            p.report(BundleError::ImageSize {
+                file: path.clone(),
+                width: w,
+                height: h,
+                expected_width: size.0,
+                expected_height: size.1,
+                expected_by: by,
+            })?;
+            return Ok(None);
+        }
+    }
     let image = match imageio::decode_exr_rgb(bytes) {
         Ok(im) => im,
         Err(e) => {

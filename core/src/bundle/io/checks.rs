@@ -190,7 +190,10 @@ pub(crate) fn check_size(
             file: file.into(),
             field: "(pixel data)".into(),
             value: format!("{data_len} pixels"),
-            reason: format!("a {width}×{height} image holds {} pixels", width * height),
+            reason: format!(
+                "a {width}×{height} image holds {} pixels",
+                width.saturating_mul(height)
+            ),
         })?;
         return Ok(false);
     }

@@ -330,6 +330,20 @@ pub(crate) fn load_material(files: &FileMap, p: &mut Problems) -> Result<Materia
             })?;
             continue;
         };
+        // Compare the header's size with the texture size before allocating any pixels.
+        if let (Some(want), Ok(found)) = (size, imageio::exr_size(b)) {
+            if found != want {
+                p.report(BundleError::ImageSize {
+                    file: path.clone(),
+                    width: found.0,
+                    height: found.1,
+                    expected_width: want.0,
+                    expected_height: want.1,
+                    expected_by: "the material's texture size (that of height.exr)".into(),
+                })?;
+                continue;
+            }
+        }
         let image = match imageio::decode_exr_rgb(b) {
             Ok(im) => im,
             Err(e) => {

@@ -37,7 +37,14 @@
 //! number of cells whose height range the ray actually grazes: a camera ray crossing a
 //! near-flat sheet touches a handful of cells; a shadow ray toward a grazing light that
 //! skims a curled surface can touch `O(√N)` cells (the worst case, a ray skimming a
-//! perfectly flat sheet, is `O(W + H)`). Measured figures are in the tests' comments.
+//! perfectly flat sheet, is `O(W + H)`). The walk starts at the smallest pyramid node that
+//! holds the whole clipped segment, so a camera ray skips the upper levels.
+//!
+//! Measured (`speed_sanity`, a 512 × 563 curled sheet, rays in scanline order, test
+//! profile, one core of a shared 2-core machine): a camera ray visits 12 nodes and tests 1
+//! cell; a shadow ray toward a 11°-elevation light visits 48 nodes and tests 2 cells; about
+//! 1.5–2 million casts per second per core, mixed. Random (incoherent) ray order is about
+//! half as fast (cache misses on the pyramid).
 
 use super::{GeometryError, Ray};
 use crate::bundle::ObjectPlane;
@@ -1015,6 +1022,50 @@ mod tests {
             }
         }
         assert!(hits > 100, "{hits}");
+    }
+
+    #[test]
+    fn watertight_at_cell_edges_and_texel_centres() {
+        // Rays crossing the sheet from above to below (or back), aimed exactly at cell
+        // edges, texel centres and corners, some axis-aligned or vertical: every one must
+        // hit, and on the surface.
+        let (w, h) = (40, 44);
+        let hf = bumpy(w, h);
+        let (lo, hi) = hf.height_range().unwrap();
+        let plane = hf.plane();
+        let dx = (plane.max[0] - plane.min[0]) / w as f64;
+        let dy = (plane.max[1] - plane.min[1]) / h as f64;
+        let mut s = Sampler::new(6, 0);
+        let mut n = 0;
+        for i in 2..w - 2 {
+            for j in 2..h - 2 {
+                for (fx, fy) in [(0.0, 0.0), (0.5, 0.5), (0.5, 0.0), (0.0, 0.5)] {
+                    let x = plane.min[0] + (i as f64 + fx) * dx;
+                    let y = plane.max[1] - (j as f64 + fy) * dy;
+                    let z = hf.height_at(x, y);
+                    let k = s.next_f64();
+                    // Vertical, axis-aligned tilted, or oblique, from either side.
+                    let off = if k < 0.25 {
+                        DVec3::new(0.0, 0.0, 1.0)
+                    } else if k < 0.5 {
+                        DVec3::new(0.3, 0.0, 1.0)
+                    } else if k < 0.75 {
+                        DVec3::new(0.0, -0.3, 1.0)
+                    } else {
+                        DVec3::new(0.2 * (s.next_f64() - 0.5), 0.2 * (s.next_f64() - 0.5), 1.0)
+                    };
+                    let sign = if s.next_f64() < 0.5 { 1.0 } else { -1.0 };
+                    let from = DVec3::new(x, y, z) + off * (sign * (hi - lo + 5.0));
+                    let r = ray_to(from, DVec3::new(x, y, z));
+                    let hit = hf.first_hit(&r, f64::INFINITY);
+                    let hit = hit.unwrap_or_else(|| panic!("crack at ({x}, {y}) from {from:?}"));
+                    let p = hit.point;
+                    assert!((p.z - hf.height_at(p.x, p.y)).abs() < 1e-9);
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > 5000);
     }
 
     #[test]

@@ -43,7 +43,7 @@
 //! Measured (`speed_sanity`, a 512 × 563 curled sheet, rays in scanline order, test
 //! profile, one core of a shared 2-core machine): a camera ray visits 12 nodes and tests 1
 //! cell; a shadow ray toward a 11°-elevation light visits 48 nodes and tests 2 cells; about
-//! 1.5–2 million casts per second per core, mixed. Random (incoherent) ray order is about
+//! 2 million casts per second per core, mixed. Random (incoherent) ray order is about
 //! half as fast (cache misses on the pyramid).
 
 use super::{GeometryError, Ray};
@@ -514,10 +514,14 @@ impl Heightfield {
         let (ja, jb) = (cell(ga.y, ny0), cell(gb.y, ny0));
         let diff = (ia ^ ib) | (ja ^ jb);
         let l0 = ((usize::BITS - diff.leading_zeros()) as usize).min(top);
-        // (level, ix, iy); depth-first, children pushed back to front.
-        let mut stack: [(u8, u32, u32); 96] = [(0, 0, 0); 96];
+        // Depth-first, children pushed back to front; entries pack (level, ix, iy) as
+        // `level << 48 | ix << 24 | iy` (sides ≤ 16 384 cells, ≤ 16 levels, so depth-first
+        // needs at most 3 · 15 + 1 = 46 entries).
+        let pack =
+            |l: usize, ix: usize, iy: usize| ((l as u64) << 48) | ((ix as u64) << 24) | iy as u64;
+        let mut stack = [0u64; 48];
         let mut sp = 1usize;
-        stack[0] = (l0 as u8, (ia >> l0) as u32, (ja >> l0) as u32);
+        stack[0] = pack(l0, ia >> l0, ja >> l0);
         let inv = Inv::new(g0, gd);
         // Child order along the ray: nearer half first on each axis.
         let fx = usize::from(gd.x < 0.0);
@@ -525,8 +529,12 @@ impl Heightfield {
         let order = [(fx, fy), (1 - fx, fy), (fx, 1 - fy), (1 - fx, 1 - fy)];
         while sp > 0 {
             sp -= 1;
-            let (l, ix, iy) = stack[sp];
-            let (l, ix, iy) = (l as usize, ix as usize, iy as usize);
+            let e = stack[sp];
+            let (l, ix, iy) = (
+                (e >> 48) as usize,
+                ((e >> 24) & 0xff_ffff) as usize,
+                (e & 0xff_ffff) as usize,
+            );
             stats.nodes_visited += 1;
             let lvl = &self.levels[l];
             let span = (1usize << l) as f64;
@@ -560,7 +568,7 @@ impl Heightfield {
             for &(a, b) in order.iter().rev() {
                 let (cx, cy) = (2 * ix + a, 2 * iy + b);
                 if cx < child.nx && cy < child.ny && sp < stack.len() {
-                    stack[sp] = ((l - 1) as u8, cx as u32, cy as u32);
+                    stack[sp] = pack(l - 1, cx, cy);
                     sp += 1;
                 }
             }

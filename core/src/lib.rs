@@ -17,4 +17,5 @@ pub mod imageio;
 pub mod layered;
 pub mod material;
 pub mod math;
+pub mod render;
 pub mod rig;

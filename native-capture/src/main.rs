@@ -26,6 +26,10 @@ enum Command {
     Bsdf(cmd::bsdf::Args),
     /// Benchmarks (`lamina bench bsdf`): figures for BENCHMARKS.md.
     Bench(cmd::bench::Args),
+    /// Render a synthetic capture of a known material with a rig into a bundle (cli.md).
+    Simulate(cmd::simulate::Args),
+    /// Render what a bundle's camera sees under one light with a material (cli.md).
+    Render(cmd::render::Args),
     /// Check a bundle or material against bundle.md, printing every problem (cli.md).
     Validate(cmd::validate::Args),
 }
@@ -35,6 +39,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Render(a) => cmd::render::run(a),
         Command::Validate(a) => cmd::validate::run(a),
     };
     match result {

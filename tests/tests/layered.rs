@@ -552,3 +552,55 @@ fn worked_examples() {
         }
     }
 }
+
+#[test]
+fn hero_channel_sampling_agrees_with_one_walk_per_channel() {
+    // Channels far apart in albedo and thickness stress the spectral MIS weights.
+    let p = LayeredParams {
+        albedo_front: [0.3, 0.9, 0.6],
+        thickness_front: [0.4, 2.5, 1.0],
+        albedo_back: [0.95, 0.5, 0.8],
+        thickness_back: [3.0, 0.3, 1.5],
+        g_front: 0.3,
+        g_back: -0.1,
+        roughness_front: 0.3,
+        roughness_back: 0.45,
+        ior: 1.45,
+    };
+    for est in BOTH {
+        for (wi, wo) in [
+            (dir(30.0, 0.0), dir(55.0, 110.0)),
+            (dir(30.0, 0.0), dir(150.0, 40.0)),
+            (dir(120.0, 0.0), dir(150.0, 250.0)),
+        ] {
+            let c = cfg(est, 32);
+            let (mut rh, mut rs) = (Sampler::new(4, 1), Sampler::new(4, 2));
+            let mut hero = [Moments::default(); 3];
+            let mut split = [Moments::default(); 3];
+            for _ in 0..60_000 {
+                let a = layered::eval_sample_hero(&p, wi, wo, c, &mut rh);
+                let b = layered::eval_sample(&p, wi, wo, c, &mut rs);
+                for ch in 0..3 {
+                    hero[ch].add(a[ch]);
+                    split[ch].add(b[ch]);
+                }
+            }
+            for ch in 0..3 {
+                let z = z_score(
+                    hero[ch].mean(),
+                    hero[ch].stderr(),
+                    split[ch].mean(),
+                    split[ch].stderr(),
+                );
+                assert!(
+                    z < Z,
+                    "{est:?} {wo:?} channel {ch}: hero {} ± {} vs per-channel {} ± {}",
+                    hero[ch].mean(),
+                    hero[ch].stderr(),
+                    split[ch].mean(),
+                    split[ch].stderr()
+                );
+            }
+        }
+    }
+}

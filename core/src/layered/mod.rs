@@ -18,7 +18,7 @@ pub mod walk;
 pub use slab::{ChannelParams, Slab, PARAM_NAMES};
 pub use walk::{Estimator, Query, WalkConfig};
 
-use crate::math::{Dual, Real, Sampler, V3};
+use crate::math::{Dual, Lanes, Real, Sampler, V3};
 use serde::{Deserialize, Serialize};
 
 /// The layered model's parameters at one point.
@@ -228,7 +228,33 @@ pub fn albedo(
     (r, t)
 }
 
-/// One path sample of `F(wi, wo)` per channel — for renderers that average over pixels.
+/// One path sample of `F(wi, wo)` for all three channels at once — for renderers that
+/// average over pixels. The path is sampled with one channel's parameters (the "hero",
+/// chosen uniformly) and weighted for every channel by the balance heuristic over the
+/// three channels' path densities (spectral MIS, Wilkie et al. 2014): unbiased for each
+/// channel, and about 1/3 of the cost of three separate walks when the channels share
+/// the interfaces and phase functions, which they always do (`model.md`'s globals).
+pub fn eval_sample_hero(
+    p: &LayeredParams,
+    wi: V3<f64>,
+    wo: V3<f64>,
+    cfg: WalkConfig,
+    rng: &mut Sampler,
+) -> [f64; 3] {
+    let hero = ((rng.next_f64() * 3.0) as usize).min(2);
+    let lanes = ChannelParams {
+        albedo: [Lanes(p.albedo_front), Lanes(p.albedo_back)],
+        thickness: [Lanes(p.thickness_front), Lanes(p.thickness_back)],
+        g: [Lanes::cst(p.g_front), Lanes::cst(p.g_back)],
+        roughness: [Lanes::cst(p.roughness_front), Lanes::cst(p.roughness_back)],
+        ior: Lanes::cst(p.ior),
+    };
+    let slab = Slab::new(&lanes);
+    let slab0 = Slab::new(&p.channel(hero));
+    walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, rng)[0].0
+}
+
+/// One path sample of `F(wi, wo)` per channel, one walk per channel.
 pub fn eval_sample(
     p: &LayeredParams,
     wi: V3<f64>,

@@ -115,7 +115,7 @@ fn ratio<T: Real>(
     weight: f64,
     refraction: bool,
 ) -> T {
-    if !T::DIFFERENTIABLE {
+    if T::GLOBALS_CONSTANT {
         return T::cst(weight);
     }
     let pdf = if refraction {
@@ -189,6 +189,9 @@ impl<T: Real> Walk<'_, T> {
         };
         let mut u = if entry_back { 2.0 } else { 0.0 };
         let mut from_interface = true;
+        // Lane types: the ratio of each lane's path density to the hero's (distances
+        // are the only factors whose density differs between colour channels).
+        let mut pr = T::cst(1.0);
         let preint = self.cfg.estimator == Estimator::Preintegrated;
 
         loop {
@@ -206,12 +209,13 @@ impl<T: Real> Walk<'_, T> {
             };
 
             if preint {
+                let wm = w * T::hero_mis(pr);
                 if from_interface && k + self.n_if <= max {
                     let tr = (-(s_end - s0).abs() / mu).exp();
-                    self.direct_exit(query, deeper, d, w * tr);
+                    self.direct_exit(query, deeper, d, wm * tr);
                 }
                 if k + 1 + self.n_if <= max {
-                    self.segment_connection(query, u, s0, d, w);
+                    self.segment_connection(query, u, s0, d, wm);
                 }
             }
 
@@ -225,10 +229,12 @@ impl<T: Real> Walk<'_, T> {
             };
             if reached {
                 if T::DIFFERENTIABLE {
-                    w *= (-((s_end - s0).abs() - (s_end0 - s0v).abs()) / mu).exp();
+                    let reach = (-((s_end - s0).abs() - (s_end0 - s0v).abs()) / mu).exp();
+                    w *= reach;
+                    pr *= reach;
                 }
                 if !preint && from_interface && k + self.n_if <= max {
-                    self.direct_exit(query, deeper, d, w);
+                    self.direct_exit(query, deeper, d, w * T::hero_mis(pr));
                 }
                 // Internal reflection (vertex k+1), worth it only if an exit can follow.
                 if matched || k + 2 > max {
@@ -252,9 +258,9 @@ impl<T: Real> Walk<'_, T> {
                     // c_l τ_l(θ) e^{−Δs(θ)/μ} over τ_l(θ₀) e^{−Δs(θ₀)/μ}.
                     let ds = (slab.depth(u_new) - s0).abs();
                     let ds0 = (slab0.depth(u_new) - s0v).abs();
-                    w *= slab.albedo[l]
-                        * (slab.thickness[l] / slab0.thickness[l])
-                        * (-(ds - ds0) / mu).exp();
+                    let dist = (slab.thickness[l] / slab0.thickness[l]) * (-(ds - ds0) / mu).exp();
+                    w *= slab.albedo[l] * dist;
+                    pr *= dist;
                 } else {
                     w *= slab.albedo[l];
                 }
@@ -262,13 +268,13 @@ impl<T: Real> Walk<'_, T> {
                 k += 1;
                 u = u_new;
                 if !preint && k + self.n_if <= max {
-                    self.vertex_connection(query, u, d, w);
+                    self.vertex_connection(query, u, d, w * T::hero_mis(pr));
                 }
                 if k + 1 + self.n_if > max {
                     return;
                 }
                 if k >= RR_START {
-                    let q = w0.abs().min(1.0);
+                    let q = T::rr_magnitude(w * T::hero_mis(pr), w0).min(1.0);
                     if q < 0.5 {
                         if self.rng.next_f64() >= q {
                             return;
@@ -278,7 +284,7 @@ impl<T: Real> Walk<'_, T> {
                     }
                 }
                 let d_new = hg::sample(d, slab0.g[l], self.rng.next_2d());
-                if T::DIFFERENTIABLE {
+                if !T::GLOBALS_CONSTANT {
                     let c = d.dot(d_new);
                     w *= hg::eval(T::cst(c), slab.g[l]) / hg::eval(c, slab0.g[l]);
                 }
@@ -336,7 +342,7 @@ impl<T: Real> Walk<'_, T> {
         let (iface, iface0) = (self.slab.interface(back), self.slab0.interface(back));
         let (b, wt) = iface0.sample_refraction(wo, self.rng.next_2d())?;
         let mu_e = b.z.abs();
-        let x = if T::DIFFERENTIABLE {
+        let x = if !T::GLOBALS_CONSTANT {
             let pdf = iface0.pdf_refraction(wo, b);
             if pdf <= 0.0 {
                 return None;
@@ -386,7 +392,7 @@ impl<T: Real> Walk<'_, T> {
     /// A direction sampled from the layer's phase function and its derivative ratio.
     fn phase_sample(&mut self, d: V3<f64>, l: usize) -> (V3<f64>, T) {
         let e = hg::sample(d, self.slab0.g[l], self.rng.next_2d());
-        let r = if T::DIFFERENTIABLE {
+        let r = if !T::GLOBALS_CONSTANT {
             let c = d.dot(e);
             hg::eval(T::cst(c), self.slab.g[l]) / hg::eval(c, self.slab0.g[l])
         } else {

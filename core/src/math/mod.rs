@@ -6,11 +6,13 @@
 //! (the paper's reverse-mode graph for 32-bounce paths was its bottleneck, Sec. 7).
 
 mod dual;
+mod lanes;
 mod real;
 mod rng;
 mod vec3;
 
 pub use dual::Dual;
+pub use lanes::Lanes;
 pub use real::Real;
 pub use rng::Sampler;
 pub use vec3::V3;
@@ -20,6 +22,11 @@ pub use vec3::V3;
 /// Every closed-form integral of an exponential over an interval in this crate is written
 /// as `length · exprel(rate · length)`, which stays finite when the rate vanishes.
 pub fn exprel<T: Real>(x: T) -> T {
+    x.exprel()
+}
+
+/// [`exprel`] for one value (lane types call it per lane).
+pub(crate) fn exprel_generic<T: Real>(x: T) -> T {
     if x.val().abs() < 1e-4 {
         // 1 + x/2 + x²/6 + x³/24: truncation error below 1e-17 for |x| < 1e-4.
         T::cst(1.0) + x * (T::cst(0.5) + x * (T::cst(1.0 / 6.0) + x * T::cst(1.0 / 24.0)))

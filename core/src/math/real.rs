@@ -29,6 +29,9 @@ pub trait Real:
     /// Whether the type carries derivatives. Estimators use it to skip computing
     /// derivative-only factors (ratios whose value is exactly 1) for plain `f64`.
     const DIFFERENTIABLE: bool;
+    /// Whether the global parameters (roughness, ior, g) carry no derivatives or lane
+    /// differences, so that factors depending only on them equal their sampling weights.
+    const GLOBALS_CONSTANT: bool = !Self::DIFFERENTIABLE;
     /// A constant (all derivatives zero).
     fn cst(v: f64) -> Self;
     /// The value, without derivatives.
@@ -66,6 +69,23 @@ pub trait Real:
     }
     fn sqr(self) -> Self {
         self * self
+    }
+    /// `(eˣ − 1)/x`, stable near 0 ([`crate::math::exprel`]); lane types apply it per lane.
+    fn exprel(self) -> Self {
+        super::exprel_generic(self)
+    }
+    /// The multiple-importance weight of a path sampled with one lane's parameters (the
+    /// "hero") from the ratios `pr` of every lane's path density to the hero's: the
+    /// balance heuristic `n / Σ pr`. Types without lanes return 1.
+    fn hero_mis(_pr: Self) -> Self {
+        Self::cst(1.0)
+    }
+    /// The throughput Russian roulette compares with: by default the weight at the
+    /// sampled values, `sampled` (so a path does not depend on where derivatives are
+    /// taken); lane types use their largest MIS-weighted lane, `weighted`, so that a dark
+    /// hero channel does not kill, and then inflate, the paths of bright ones.
+    fn rr_magnitude(_weighted: Self, sampled: f64) -> f64 {
+        sampled.abs()
     }
 }
 

@@ -119,6 +119,31 @@ fn measure(case: &Case, cfg: WalkConfig, samples: u64) -> (f64, f64) {
     (secs / n, (s2 / n - mean * mean).max(0.0))
 }
 
+/// Time per RGB sample and summed per-channel variance of one walk per channel against
+/// one hero-channel walk for all three (single thread).
+fn measure_rgb(case: &Case, cfg: WalkConfig, samples: u64, hero: bool) -> (f64, f64) {
+    let mut rng = Sampler::new(9, u64::from(hero));
+    let (mut s, mut s2) = ([0.0f64; 3], [0.0f64; 3]);
+    let start = Instant::now();
+    for _ in 0..samples {
+        let x = if hero {
+            layered::eval_sample_hero(&case.params, case.wi, case.wo, cfg, &mut rng)
+        } else {
+            layered::eval_sample(&case.params, case.wi, case.wo, cfg, &mut rng)
+        };
+        for c in 0..3 {
+            s[c] += x[c];
+            s2[c] += x[c] * x[c];
+        }
+    }
+    let dt = start.elapsed().as_secs_f64() / samples as f64;
+    let n = samples as f64;
+    let var: f64 = (0..3)
+        .map(|c| (s2[c] / n - (s[c] / n).powi(2)).max(0.0))
+        .sum();
+    (dt, var)
+}
+
 pub fn run(args: Args) -> Result<()> {
     if args.what != "bsdf" {
         bail!("unknown benchmark {:?} (available: bsdf)", args.what);
@@ -147,6 +172,26 @@ pub fn run(args: Args) -> Result<()> {
                     1.0 / (dt * var)
                 );
             }
+        }
+    }
+    println!(
+        "\nRGB per sample, single thread, pre-integrated: one walk per channel vs one hero-channel walk\n\n| case | sampling | RGB samples/s | Σ variance | efficiency |\n|---|---|---|---|---|"
+    );
+    for case in cases() {
+        let cfg = WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: args.max_bounces,
+        };
+        for (name, hero) in [("per channel", false), ("hero", true)] {
+            let (dt, var) = measure_rgb(&case, cfg, args.samples / 4, hero);
+            println!(
+                "| {} | {} | {:.3e} | {:.3e} | {:.3e} |",
+                case.name,
+                name,
+                1.0 / dt,
+                var,
+                1.0 / (dt * var)
+            );
         }
     }
     Ok(())

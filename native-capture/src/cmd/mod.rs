@@ -2,4 +2,7 @@
 
 pub mod bench;
 pub mod bsdf;
+pub mod common;
+pub mod render;
+pub mod simulate;
 pub mod validate;

@@ -10,7 +10,13 @@
 
 pub mod bsdf;
 pub mod bundle;
+pub mod calib;
+pub mod color;
+pub mod hdr;
 pub mod image;
 pub mod layered;
+pub mod mask;
 pub mod material;
 pub mod math;
+mod par;
+pub mod raw;

@@ -7,11 +7,10 @@
 #                     camera backs the camera tests)
 #   libusb-1.0-0-dev  USB3 Vision support Aravis is built against
 #   libglib2.0-dev    GLib/GObject headers and .pc files the aravis-sys crate needs
-#   libudev-dev       udev, which serialport's enumeration links on Linux
 #   pkg-config        how the -sys crates find all of the above
 set -euo pipefail
 
-PACKAGES=(pkg-config libaravis-dev libusb-1.0-0-dev libglib2.0-dev libudev-dev)
+PACKAGES=(pkg-config libaravis-dev libusb-1.0-0-dev libglib2.0-dev)
 
 missing=()
 for p in "${PACKAGES[@]}"; do

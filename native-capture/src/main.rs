@@ -4,6 +4,7 @@
 //! panic trace (`cli.md`). Machine-readable output goes to stdout or files; progress to
 //! stderr.
 
+mod capture;
 mod cmd;
 
 use clap::{Parser, Subcommand};

@@ -15,6 +15,7 @@
 //!
 //! Everything here is pure and allocation-only, so the browser can use it too.
 
+pub mod pgm;
 pub mod unpack;
 
 pub use unpack::unpack;

@@ -302,8 +302,9 @@ mod tests {
     #[test]
     fn fake_camera_open_configure_trigger_acquire() {
         let _g = aravis_lock();
-        let mut cam = AravisCamera::open("fake:LAMINA01", &CameraConfig::default())
-            .expect("Aravis's fake camera must open (is libaravis installed? scripts/install-deps.sh)");
+        let mut cam = AravisCamera::open("fake:LAMINA01", &CameraConfig::default()).expect(
+            "Aravis's fake camera must open (is libaravis installed? scripts/install-deps.sh)",
+        );
         // The fake camera offers 8-bit Bayer only: the deepest raw Bayer format it has.
         let f = cam.raw_format();
         assert_eq!(f.bits, 8);
@@ -341,7 +342,10 @@ mod tests {
             pixel_format: Some("BayerRG12p".into()),
             gain: None,
         };
-        let err = AravisCamera::open("fake:LAMINA03", &bad).err().unwrap().to_string();
+        let err = AravisCamera::open("fake:LAMINA03", &bad)
+            .err()
+            .unwrap()
+            .to_string();
         assert!(err.contains("not offered"), "{err}");
     }
 
@@ -352,6 +356,9 @@ mod tests {
             .err()
             .unwrap()
             .to_string();
-        assert!(err.contains("NoSuchCamera-1234") && err.contains("cameras found"), "{err}");
+        assert!(
+            err.contains("NoSuchCamera-1234") && err.contains("cameras found"),
+            "{err}"
+        );
     }
 }

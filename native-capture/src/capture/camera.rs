@@ -159,8 +159,8 @@ pub mod sim {
     }
 
     fn default_scene(x: usize, y: usize) -> f64 {
-        // 20 … 20 000 DN/s: needs several exposures.
-        20.0 * 10f64.powf(3.0 * ((x + 2 * y) % 37) as f64 / 36.0)
+        // 200 … 200 000 DN/s: needs several exposures.
+        200.0 * 10f64.powf(3.0 * ((x + 2 * y) % 37) as f64 / 36.0)
     }
 
     impl CameraProvider for SimProvider {

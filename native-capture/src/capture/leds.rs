@@ -114,7 +114,9 @@ impl LedController {
         let reply = loop {
             match c.request("ID?") {
                 Ok(r) => break r,
-                Err(LedError::Timeout { .. }) if start.elapsed() + reply_timeout < connect_timeout => {
+                Err(LedError::Timeout { .. })
+                    if start.elapsed() + reply_timeout < connect_timeout =>
+                {
                     continue
                 }
                 Err(e) => return Err(e),
@@ -227,7 +229,10 @@ impl LedController {
         if reply == "OFF" {
             return Ok(LedState::Off);
         }
-        if let Some(n) = reply.strip_prefix("ON ").and_then(|n| n.trim().parse().ok()) {
+        if let Some(n) = reply
+            .strip_prefix("ON ")
+            .and_then(|n| n.trim().parse().ok())
+        {
             return Ok(LedState::On(n));
         }
         Err(LedError::Unexpected {
@@ -354,9 +359,13 @@ pub mod sim {
                             line.push(b);
                             continue;
                         }
-                        let req = String::from_utf8_lossy(&line).trim_end_matches('\r').to_string();
+                        let req = String::from_utf8_lossy(&line)
+                            .trim_end_matches('\r')
+                            .to_string();
                         line.clear();
-                        log2.lock().unwrap_or_else(|e| e.into_inner()).push(req.clone());
+                        log2.lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push(req.clone());
                         let silent = match &behavior {
                             Behavior::Silent => true,
                             Behavior::SilentAfter(k) => answered >= *k,
@@ -378,7 +387,8 @@ pub mod sim {
                             },
                             ["ON", n] => match n.parse::<u32>() {
                                 Ok(n) if n < channels => {
-                                    if matches!(&behavior, Behavior::RefuseOn(v) if v.contains(&n)) {
+                                    if matches!(&behavior, Behavior::RefuseOn(v) if v.contains(&n))
+                                    {
                                         format!("ERR channel {n} overheated")
                                     } else {
                                         *lit = Some(n);
@@ -475,11 +485,21 @@ mod tests {
         let s = sim(Behavior::RefuseOn(vec![2]));
         let mut c = s.connect(Duration::from_millis(300)).unwrap();
         let err = c.on(2).unwrap_err();
-        assert!(err.to_string().contains("ERR channel 2 overheated"), "{err}");
+        assert!(
+            err.to_string().contains("ERR channel 2 overheated"),
+            "{err}"
+        );
         assert_eq!(s.lit_now(), None);
         // Out of range is caught before it is sent.
         let err = c.on(9).unwrap_err();
-        assert!(matches!(err, LedError::NoSuchChannel { channel: 9, count: 4, .. }));
+        assert!(matches!(
+            err,
+            LedError::NoSuchChannel {
+                channel: 9,
+                count: 4,
+                ..
+            }
+        ));
         assert!(!s.requests().contains(&"ON 9".to_string()));
         // The controller's own range check is honoured too.
         let err = c.request("ON 7").unwrap_err();

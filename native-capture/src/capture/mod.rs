@@ -4,3 +4,6 @@
 pub mod aravis_cam;
 pub mod camera;
 pub mod leds;
+pub mod rig;
+pub mod sequence;
+pub mod store;

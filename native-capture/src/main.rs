@@ -25,12 +25,24 @@ struct Cli {
 enum Command {
     /// Evaluate a model's BSDF for a batch of direction pairs (cli.md).
     Bsdf(cmd::bsdf::Args),
+    /// Drive the rig: every light in turn, an HDR exposure series per camera → bundle.
+    Capture(cmd::capture::Args),
+    /// Raw exposure series (capture folder or bundle raw/) → the bundle's HDR images.
+    Process(cmd::process::Args),
+    /// Colour, radiance-scale and geometry calibration of the rig file.
+    Calibrate(cmd::calibrate::Args),
+    /// Foreground masks from a back-lit capture, as editable PNGs.
+    Mask(cmd::mask::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
+        Command::Capture(a) => cmd::capture::run(a),
+        Command::Process(a) => cmd::process::run(a),
+        Command::Calibrate(a) => cmd::calibrate::run(a),
+        Command::Mask(a) => cmd::mask::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -298,8 +298,9 @@ pub mod sim {
     use super::*;
     use std::sync::atomic::{AtomicBool, Ordering};
 
-    /// How the simulated controller misbehaves.
+    /// How the simulated controller misbehaves (the faults are for the tests).
     #[derive(Clone, Debug, Default, PartialEq)]
+    #[cfg_attr(not(test), allow(dead_code))]
     pub enum Behavior {
         #[default]
         Normal,
@@ -311,6 +312,7 @@ pub mod sim {
         SilentAfter(usize),
     }
 
+    #[cfg_attr(not(test), allow(dead_code))]
     pub struct SimController {
         /// What is lit now (shared with simulated cameras).
         pub lit: Arc<Mutex<Option<u32>>>,
@@ -427,10 +429,12 @@ pub mod sim {
             LedController::connect(port, &self.path, reply_timeout, reply_timeout * 2)
         }
 
+        #[cfg_attr(not(test), allow(dead_code))]
         pub fn requests(&self) -> Vec<String> {
             self.log.lock().unwrap_or_else(|e| e.into_inner()).clone()
         }
 
+        #[cfg_attr(not(test), allow(dead_code))]
         pub fn lit_now(&self) -> Option<u32> {
             *self.lit.lock().unwrap_or_else(|e| e.into_inner())
         }

@@ -344,6 +344,14 @@ impl Rig {
     }
 }
 
+/// Writes a rig (a manifest) back, atomically, pretty-printed.
+pub fn save_manifest(manifest: &Manifest, path: &Path) -> Result<()> {
+    let mut text = serde_json::to_vec_pretty(manifest)?;
+    text.push(b'\n');
+    super::store::write_atomic(path, &text)
+        .map_err(|e| super::store::describe_write_error(path, &e))
+}
+
 /// Name of a (camera, light) series' folder under `raw/`, and of its image.
 pub fn pair_name(camera: &str, light: &str) -> String {
     format!("{camera}_{light}")

@@ -7,7 +7,7 @@
 //! [`LightsOff`] guard — when the sequence ends for any reason.
 
 use super::camera::{Camera, CameraProvider, Frame};
-use super::leds::{lock, LightsOff, SharedLeds};
+use super::leds::{lock, LedState, LightsOff, SharedLeds};
 use super::rig::{pair_name, Rig};
 use super::store::{self, FrameMeta, SeriesMeta, Storage};
 use anyhow::{anyhow, bail, Context, Result};
@@ -117,13 +117,41 @@ pub fn run_capture(
     lock(leds)
         .off()
         .context("switching all lights off before the capture")?;
+    // A dark frame per camera (all lights off, shortest exposure): the black level,
+    // unless the rig fixes it.
+    for (ci, cam) in open.iter_mut().enumerate() {
+        if let Some(cam) = cam {
+            if store::read_series(dir, &store::dark_name(&rig.cameras[ci].id))
+                .ok()
+                .flatten()
+                .is_none()
+            {
+                check_stop(stop)?;
+                capture_dark(rig, dir, ci, cam.as_mut(), storage)
+                    .with_context(|| format!("dark frame, camera {}", rig.cameras[ci].id))?;
+                summary.frames += 1;
+            }
+        }
+    }
     for (li, cams) in &pending {
         let light = &rig.lights[*li];
         let channel = light.led_channel.unwrap_or_default();
         check_stop(stop)?;
-        lock(leds)
-            .on(channel)
-            .with_context(|| format!("switching light {} (channel {channel}) on", light.id))?;
+        {
+            let mut c = lock(leds);
+            c.on(channel)
+                .with_context(|| format!("switching light {} (channel {channel}) on", light.id))?;
+            // Trust but verify: a miswired or confused controller shows here.
+            let state = c
+                .state()
+                .with_context(|| format!("checking light {} is on", light.id))?;
+            if state != LedState::On(channel) {
+                bail!(
+                    "light {}: the controller reports {state:?} after `ON {channel}`",
+                    light.id
+                );
+            }
+        }
         if rig.exposure.settle_ms > 0 {
             std::thread::sleep(Duration::from_millis(rig.exposure.settle_ms));
         }
@@ -258,6 +286,56 @@ fn capture_series(
     Ok(n)
 }
 
+/// One frame with every light off at the series' shortest exposure, stored like a
+/// one-frame series under `raw/<camera>.dark/`.
+fn capture_dark(
+    rig: &Rig,
+    dir: &Path,
+    ci: usize,
+    cam: &mut dyn Camera,
+    storage: &dyn Storage,
+) -> Result<()> {
+    let rc = &rig.cameras[ci];
+    let name = store::dark_name(&rc.id);
+    store::clear_unfinished(dir, &name)?;
+    let (lo, _) = cam.exposure_bounds_us()?;
+    let actual = cam.set_exposure_us(rig.exposure.min_us.max(lo))?;
+    let timeout = Duration::from_micros(actual.max(0.0) as u64)
+        + Duration::from_millis(rig.exposure.timeout_margin_ms);
+    let frame = cam.grab(timeout)?;
+    let file = store::frame_file(0, frame.exposure_us);
+    let path = store::series_dir(dir, &name).join(&file);
+    storage
+        .write_atomic(&path, &pgm::encode_pgm(&frame.mosaic))
+        .map_err(|e| store::describe_write_error(&path, &e))?;
+    let meta = SeriesMeta {
+        camera: rc.id.clone(),
+        light: String::new(),
+        led_channel: None,
+        device: cam.info().clone(),
+        pixel_format: frame.format.pfnc_name(),
+        pattern: frame.mosaic.pattern,
+        bits: frame.mosaic.bits,
+        width: frame.mosaic.width,
+        height: frame.mosaic.height,
+        saturation_dn: frame.format.max_value() as f32,
+        frames: vec![FrameMeta {
+            file,
+            exposure_us: frame.exposure_us,
+            requested_exposure_us: rig.exposure.min_us.max(lo),
+            saturated_pixels: 0,
+            max_dn: frame.mosaic.data.iter().copied().max().unwrap_or(0),
+            timestamp_ns: frame.timestamp_ns,
+        }],
+        stop_reason: "dark".into(),
+        captured_at: store::now_rfc3339(),
+    };
+    let path = store::series_json(dir, &name);
+    storage
+        .write_atomic(&path, &serde_json::to_vec_pretty(&meta)?)
+        .map_err(|e| store::describe_write_error(&path, &e))
+}
+
 pub fn human_exposure(us: f64) -> String {
     if us >= 1e6 {
         format!("{:.3} s", us * 1e-6)
@@ -343,6 +421,7 @@ pub mod tests {
         // Request order: off, then each light on alone and off again; finally off.
         let reqs = sim.requests();
         let ons: Vec<&String> = reqs.iter().filter(|r| r.starts_with("ON")).collect();
+        assert!(reqs.contains(&"STATE?".to_string()));
         assert_eq!(ons, ["ON 0", "ON 1", "ON 3"]);
         assert_eq!(reqs.last().map(String::as_str), Some("OFF"));
         for cam in ["front0", "back0"] {

@@ -5,6 +5,7 @@
 //!   rig.json                          the rig the capture was started with
 //!   raw/<camera>_<light>/NN_<t>us.pgm  one raw frame (PGM, 16-bit BE above 8 bits)
 //!   raw/<camera>_<light>/series.json   the series' metadata, written LAST
+//!   raw/<camera>.dark/…                a dark frame (all lights off): the black level
 //!   masks/<camera>.png                 foreground masks (`lamina mask`, editable)
 //! ```
 //!
@@ -104,6 +105,12 @@ pub struct SeriesMeta {
     pub stop_reason: String,
     /// UTC, RFC 3339.
     pub captured_at: String,
+}
+
+/// Folder name of a camera's dark frame, `<camera>.dark` (the `.` keeps it apart from
+/// the `<camera>_<light>` series).
+pub fn dark_name(camera: &str) -> String {
+    format!("{camera}.dark")
 }
 
 pub fn series_dir(root: &Path, pair: &str) -> PathBuf {

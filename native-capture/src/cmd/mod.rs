@@ -1,3 +1,7 @@
 //! One module per sub-command.
 
 pub mod bsdf;
+pub mod calibrate;
+pub mod capture;
+pub mod mask;
+pub mod process;

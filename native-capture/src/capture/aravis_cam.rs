@@ -284,7 +284,7 @@ impl Drop for AravisCamera {
 }
 
 #[cfg(test)]
-mod tests {
+pub mod tests {
     //! Against Aravis's in-process fake camera: the library's real code paths.
 
     use super::*;

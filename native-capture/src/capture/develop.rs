@@ -273,6 +273,7 @@ pub fn write_bundle_out(bundle: &Bundle, out: &Path) -> Result<()> {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 pub mod tests {
     use super::*;
     use crate::capture::camera::sim::SimProvider;

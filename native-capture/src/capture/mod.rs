@@ -4,6 +4,8 @@
 pub mod aravis_cam;
 pub mod camera;
 pub mod develop;
+#[cfg(test)]
+mod e2e_tests;
 pub mod leds;
 pub mod opencv;
 pub mod rig;

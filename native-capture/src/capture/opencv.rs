@@ -304,7 +304,7 @@ pub fn import_lights(lights: &mut [LightSpec], fs: &Value, source: &str) -> Resu
         if let Some(a) = &axes {
             let v = [a[3 * row], a[3 * row + 1], a[3 * row + 2]];
             let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-            if !(len > 0.0) {
+            if len.is_nan() || len <= 0.0 {
                 bail!("{source}: light_axes row {row} is zero");
             }
             lights[li].axis = v.map(|x| x / len);
@@ -319,6 +319,7 @@ pub fn read_filestorage(path: &Path) -> Result<Value> {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use lamina_core::bundle::Side;

@@ -207,6 +207,9 @@ pub fn now_rfc3339() -> String {
 }
 
 #[cfg(test)]
+pub use tests::tempdir;
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
@@ -241,6 +244,3 @@ mod tests {
         d
     }
 }
-
-#[cfg(test)]
-pub use tests::tempdir;

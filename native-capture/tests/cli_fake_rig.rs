@@ -94,6 +94,7 @@ fn capture_no_process_then_mask_on_the_capture_folder() {
         String::from_utf8_lossy(&st.stderr)
     );
     assert!(cap.join("masks/front0.png").is_file() && cap.join("masks/back0.png").is_file());
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -111,6 +112,7 @@ fn bad_rig_is_one_clear_line() {
     let err = String::from_utf8_lossy(&st.stderr);
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert!(err.contains("rig.json") && err.contains("units"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The whole `capture` → `process` → `validate` path of issue 8's "done means".

@@ -295,8 +295,38 @@ pub mod tests {
     /// several threads at once; the test harness runs tests in parallel, so they take turns.
     pub(crate) static ARAVIS_LOCK: Mutex<()> = Mutex::new(());
 
+    /// Takes the Aravis lock, and makes sure device discovery only ever looks at the
+    /// in-process Fake interface: GigE Vision discovery would broadcast on the machine's
+    /// networks, USB3 Vision would probe its buses. Tests must not do either.
     pub(crate) fn aravis_lock() -> std::sync::MutexGuard<'static, ()> {
-        ARAVIS_LOCK.lock().unwrap_or_else(|e| e.into_inner())
+        let g = ARAVIS_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+        // SAFETY: plain calls into Aravis's interface registry with NUL-terminated ids
+        // it returned itself, serialised by the lock.
+        unsafe {
+            let n = aravis_sys::arv_get_n_interfaces();
+            let ids: Vec<std::ffi::CString> = (0..n)
+                .filter_map(|i| {
+                    let p = aravis_sys::arv_get_interface_id(i);
+                    (!p.is_null()).then(|| std::ffi::CStr::from_ptr(p).to_owned())
+                })
+                .collect();
+            for id in &ids {
+                if id.as_bytes() == b"Fake" {
+                    aravis_sys::arv_enable_interface(id.as_ptr());
+                } else {
+                    aravis_sys::arv_disable_interface(id.as_ptr());
+                }
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn discovery_is_limited_to_the_fake_interface() {
+        let _g = aravis_lock();
+        // With only the Fake interface enabled, the device list is Aravis's "Fake_1".
+        let list = device_list();
+        assert!(list.iter().all(|d| d.starts_with("Fake_1")), "{list:?}");
     }
 
     #[test]

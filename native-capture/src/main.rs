@@ -11,11 +11,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(
-    name = "lamina",
-    version,
-    about = "Relightable materials of thin translucent objects"
-)]
+#[command(name = "lamina", version, about = "Relightable materials of thin translucent objects")]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -40,11 +40,7 @@ impl<T: Real> V3<T> {
     /// The same vector with every component a constant of type `U`.
     #[inline]
     pub fn cast<U: Real>(self) -> V3<U> {
-        V3::new(
-            U::cst(self.x.val()),
-            U::cst(self.y.val()),
-            U::cst(self.z.val()),
-        )
+        V3::new(U::cst(self.x.val()), U::cst(self.y.val()), U::cst(self.z.val()))
     }
     /// The values, without derivatives.
     #[inline]

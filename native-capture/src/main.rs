@@ -11,7 +11,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "lamina", version, about = "Relightable materials of thin translucent objects")]
+#[command(
+    name = "lamina",
+    version,
+    about = "Relightable materials of thin translucent objects"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -21,6 +25,10 @@ struct Cli {
 enum Command {
     /// Evaluate a model's BSDF for a batch of direction pairs (cli.md).
     Bsdf(cmd::bsdf::Args),
+    /// Benchmarks (`lamina bench bsdf`): figures for BENCHMARKS.md.
+    Bench(cmd::bench::Args),
+    /// Check a bundle or material against bundle.md, printing every problem (cli.md).
+    Validate(cmd::validate::Args),
     /// Drive the rig: every light in turn, an HDR exposure series per camera → bundle.
     Capture(cmd::capture::Args),
     /// Raw exposure series (capture folder or bundle raw/) → the bundle's HDR images.
@@ -35,6 +43,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
+        Command::Validate(a) => cmd::validate::run(a),
         Command::Capture(a) => cmd::capture::run(a),
         Command::Process(a) => cmd::process::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),

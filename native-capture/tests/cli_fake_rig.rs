@@ -116,11 +116,7 @@ fn bad_rig_is_one_clear_line() {
 }
 
 /// The whole `capture` → `process` → `validate` path of issue 8's "done means".
-/// Needs `lamina_core::bundle::io::write_bundle_path` (wired into
-/// `capture::develop::write_bundle_out`) and `lamina validate`, which land with the
-/// bundle-I/O branch: enable it then.
 #[test]
-#[ignore = "enable once the bundle writer (bundle::io) and `lamina validate` are merged"]
 fn capture_process_validate_with_fake_cameras_and_sim_leds() {
     let dir = tempdir("validate");
     let rig = write_rig(&dir, "VAL");
@@ -162,5 +158,10 @@ fn capture_process_validate_with_fake_cameras_and_sim_leds() {
         .arg(dir.join("leaf2"))
         .output()
         .unwrap();
-    assert!(st.status.success());
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stdout)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -44,6 +44,11 @@ pub struct DevelopParams {
 }
 
 /// Merge → demosaic → colour correction → scale: the bundle image of one series.
+///
+/// Radiance is non-negative (`bundle.md` images hold radiance, and readers reject
+/// negative values), but a colour matrix's negative cross-talk terms, black-level noise
+/// and demosaicing overshoot can push dark or saturated-colour pixels below zero: those
+/// are set to 0. Nothing is clipped above.
 pub fn develop(frames: &[Exposure<'_>], p: &DevelopParams) -> Result<RgbImage, HdrError> {
     let mosaic = merge_exposures(frames, &p.merge)?;
     let mut img = match p.demosaic {
@@ -51,5 +56,10 @@ pub fn develop(frames: &[Exposure<'_>], p: &DevelopParams) -> Result<RgbImage, H
         Demosaic::Bilinear => demosaic_bilinear(&mosaic),
     };
     p.color.apply(&mut img, p.scale);
+    crate::par::for_each_indexed(&mut img.data, |_, px| {
+        for v in px.iter_mut() {
+            *v = v.max(0.0);
+        }
+    });
     Ok(img)
 }

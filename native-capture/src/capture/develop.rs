@@ -179,9 +179,21 @@ pub fn develop_bundle(
         }
     }
     let mut masks = BTreeMap::new();
+    let mut defaulted = Vec::new();
     for (ci, rc) in rig.cameras.iter().enumerate() {
-        if let Some(m) = read_mask(input, &rc.id)? {
-            let spec = &rig.manifest.cameras[ci];
+        let spec = &rig.manifest.cameras[ci];
+        let Some(m) = read_mask(input, &rc.id)? else {
+            // bundle.md wants a mask per camera: without one, the whole image is object.
+            let mut all = GrayImage::new(spec.width as usize, spec.height as usize);
+            all.data.fill(255);
+            manifest
+                .masks
+                .insert(rc.id.clone(), format!("masks/{}.png", rc.id));
+            masks.insert(rc.id.clone(), all);
+            defaulted.push(rc.id.clone());
+            continue;
+        };
+        {
             if (m.width, m.height) != (spec.width as usize, spec.height as usize) {
                 bail!(
                     "{}: mask is {}x{}, camera {} is {}x{}",
@@ -244,6 +256,13 @@ pub fn develop_bundle(
         )
         .into(),
     );
+    if !defaulted.is_empty() {
+        progress.println(format!(
+            "lamina: no mask for camera(s) {}: using all-foreground masks (`lamina mask` makes real ones)",
+            defaulted.join(", ")
+        ));
+        info.insert("masks_all_foreground".into(), defaulted.into());
+    }
     if let Some(serde_json::Value::Object(old)) = &rig.manifest.capture_info {
         for (k, v) in old {
             info.entry(k.clone()).or_insert(v.clone());
@@ -258,18 +277,12 @@ pub fn develop_bundle(
     })
 }
 
-/// The one place a finished bundle is written to disk.
-///
-/// The bundle writer (`lamina_core::bundle::io::write_bundle_path`, atomic, folder or
-/// `.lamina` zip) is built on another branch; until it is merged this refuses, so that
-/// nothing half-written ever appears. The lead replaces the body with
-/// `lamina_core::bundle::io::write_bundle_path(bundle, out)`.
+/// The one place a finished bundle is written to disk: `bundle::io`'s writer, which
+/// checks the bundle against `bundle.md` first and writes atomically (a folder, or a
+/// `.lamina` zip by extension), so no half-written bundle ever appears.
 pub fn write_bundle_out(bundle: &Bundle, out: &Path) -> Result<()> {
-    let _ = bundle;
-    bail!(
-        "{}: writing bundles needs lamina_core::bundle::io (not merged into this build yet); the capture folder keeps everything",
-        out.display()
-    )
+    lamina_core::bundle::io::write_bundle_path(bundle, out)
+        .with_context(|| format!("writing the bundle {}", out.display()))
 }
 
 #[cfg(test)]
@@ -345,7 +358,7 @@ pub mod tests {
         .unwrap();
         let cc = rig.cameras[0].color;
         for i in [0usize, 17, 100] {
-            let want = cc.apply_px(cam.data[i], [1.0; 3]);
+            let want = cc.apply_px(cam.data[i], [1.0; 3]).map(|v| v.max(0.0));
             for k in 0..3 {
                 assert!((full.data[i][k] - want[k]).abs() <= 1e-4 * want[k].abs().max(1.0));
             }
@@ -381,8 +394,7 @@ pub mod tests {
         assert!(b.raw.iter().all(|(p, _)| p.starts_with("raw/")));
     }
 
-    /// The checks `lamina validate` will make on a bundle, applied to the in-memory one
-    /// (until the bundle writer and validator are merged).
+    /// What the capture promises about its bundle, and the checks `lamina validate` runs.
     pub fn check_bundle_consistency(b: &Bundle) {
         let m = &b.manifest;
         assert_eq!(m.format, "lamina-bundle");
@@ -413,5 +425,10 @@ pub mod tests {
         let text = serde_json::to_string(m).unwrap();
         let back: lamina_core::bundle::Manifest = serde_json::from_str(&text).unwrap();
         assert_eq!(&back, m);
+        // And the bundle passes every check `lamina validate` runs.
+        let files = lamina_core::bundle::io::bundle_to_files(b).unwrap();
+        if let Err(problems) = lamina_core::bundle::io::check_bundle_files(&files) {
+            panic!("{problems:?}");
+        }
     }
 }

@@ -1,7 +1,9 @@
 //! One module per sub-command.
 
+pub mod bench;
 pub mod bsdf;
 pub mod calibrate;
 pub mod capture;
 pub mod mask;
 pub mod process;
+pub mod validate;

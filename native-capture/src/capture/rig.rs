@@ -295,8 +295,18 @@ impl Rig {
         })
     }
 
+    /// Runs the bundle readers' own manifest checks (`bundle::io`) on the rig, so that a
+    /// rig the bundle writer would refuse fails now, not after a 25-minute capture.
+    pub fn check_manifest(&self) -> Result<()> {
+        let bytes = serde_json::to_vec(&self.manifest)?;
+        lamina_core::bundle::io::parse_manifest(&bytes)
+            .map(|_| ())
+            .map_err(|e| anyhow!("{}: {e}", self.source))
+    }
+
     /// Checks that everything the capture needs is present.
     pub fn check_for_capture(&self) -> Result<()> {
+        self.check_manifest()?;
         if self.led_port.is_none() {
             bail!(
                 "{}: `led_port` (the LED controller's serial port) is missing",
@@ -462,6 +472,10 @@ pub mod tests {
             let err = parse(&good.replacen(from, to, 1)).unwrap_err().to_string();
             assert!(err.contains(want), "{to}: {err}");
         }
+        // The bundle readers' checks run before a capture.
+        let bent = parse(&good.replace("[0.0, -0.37, -0.93]", "[0.0, -0.3, -0.93]")).unwrap();
+        let err = bent.check_for_capture().unwrap_err().to_string();
+        assert!(err.contains("rig.json") && err.contains("axis"), "{err}");
         // Processing needs no hardware; capture does.
         let no_hw = good.replace(r#""device": "a", "#, "");
         let rig = parse(&no_hw).unwrap();

@@ -332,6 +332,6 @@ fn import(a: ImportArgs) -> Result<()> {
         eprintln!("lamina: imported {n} light positions from {}", p.display());
     }
     // Re-check the result before writing it.
-    Rig::from_manifest(rig.manifest.clone(), &a.rig.display().to_string())?;
+    Rig::from_manifest(rig.manifest.clone(), &a.rig.display().to_string())?.check_manifest()?;
     save_manifest(&rig.manifest, &a.rig)
 }

@@ -32,6 +32,7 @@ pub fn run(args: Args) -> Result<()> {
         None => input_rig_path(&args.input)?,
     };
     let rig = Rig::load(&rig_path)?;
+    rig.check_manifest()?;
     let out = match &args.out {
         Some(o) => o.clone(),
         None => {

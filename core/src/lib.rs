@@ -10,12 +10,18 @@
 
 pub mod bsdf;
 pub mod bundle;
+pub mod calib;
+pub mod color;
 pub mod examples;
 pub mod geometry;
+pub mod hdr;
 pub mod image;
 pub mod imageio;
 pub mod layered;
+pub mod mask;
 pub mod material;
 pub mod math;
+mod par;
+pub mod raw;
 pub mod render;
 pub mod rig;

@@ -4,6 +4,7 @@
 //! panic trace (`cli.md`). Machine-readable output goes to stdout or files; progress to
 //! stderr.
 
+mod capture;
 mod cmd;
 
 use clap::{Parser, Subcommand};
@@ -32,6 +33,14 @@ enum Command {
     Render(cmd::render::Args),
     /// Check a bundle or material against bundle.md, printing every problem (cli.md).
     Validate(cmd::validate::Args),
+    /// Drive the rig: every light in turn, an HDR exposure series per camera → bundle.
+    Capture(cmd::capture::Args),
+    /// Raw exposure series (capture folder or bundle raw/) → the bundle's HDR images.
+    Process(cmd::process::Args),
+    /// Colour, radiance-scale and geometry calibration of the rig file.
+    Calibrate(cmd::calibrate::Args),
+    /// Foreground masks from a back-lit capture, as editable PNGs.
+    Mask(cmd::mask::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +51,10 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Validate(a) => cmd::validate::run(a),
+        Command::Capture(a) => cmd::capture::run(a),
+        Command::Process(a) => cmd::process::run(a),
+        Command::Calibrate(a) => cmd::calibrate::run(a),
+        Command::Mask(a) => cmd::mask::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

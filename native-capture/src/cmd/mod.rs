@@ -2,7 +2,11 @@
 
 pub mod bench;
 pub mod bsdf;
+pub mod calibrate;
+pub mod capture;
 pub mod common;
+pub mod mask;
+pub mod process;
 pub mod render;
 pub mod simulate;
 pub mod validate;

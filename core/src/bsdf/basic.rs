@@ -419,6 +419,7 @@ fn bisect(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
     0.5 * (a + b)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn push_segment(
     points: &mut Vec<(f64, f64, f64, f64)>,
     gl: &[(f64, f64)],
@@ -592,7 +593,7 @@ impl<T: Real> BasicModel<T> {
     /// `f_spec` of the side frame (`wi.z > 0`, `wo.z > 0`, both unit).
     fn f_spec(&self, side: usize, wi: V3<f64>, wo: V3<f64>) -> T {
         let h = (wi + wo).normalize();
-        if !(h.z > 0.0) {
+        if h.z.is_nan() || h.z <= 0.0 {
             return T::cst(0.0);
         }
         let alpha = self.roughness[side];
@@ -715,7 +716,7 @@ impl BasicModel<f64> {
             wo_s
         };
         let pdf = self.pdf_with(p, wi, wo);
-        if !(pdf > 0.0) {
+        if pdf.is_nan() || pdf <= 0.0 {
             return None;
         }
         let f = self.eval(texel, wi, wo);

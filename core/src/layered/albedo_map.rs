@@ -132,7 +132,7 @@ fn mean_reflectance(
         estimator: Estimator::Preintegrated,
         max_bounces,
     };
-    let mut rng = Sampler::new(seed, 0xa1be_d0);
+    let mut rng = Sampler::new(seed, 0x00a1_bed0);
     let side = usize::from(back_side);
     let mut sum = 0.0;
     for _ in 0..samples {

@@ -151,7 +151,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         for (li, (light, mut img)) in lights.iter().zip(rendered.images).enumerate() {
             let stream = (ci * lights.len() + li) as u64;
-            add_camera_noise(&mut img, args.noise, args.seed ^ 0x6e6f_6973_65, stream);
+            add_camera_noise(&mut img, args.noise, args.seed ^ 0x006e_6f69_7365, stream);
             let holdout = args.holdout.iter().any(|h| {
                 *h == light.id || *h == cam.id || *h == format!("{}_{}", cam.id, light.id)
             });

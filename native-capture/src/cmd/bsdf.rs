@@ -2,6 +2,7 @@
 //! direction pairs, or its directional albedo, with standard errors and timing.
 
 use anyhow::{bail, Context, Result};
+use lamina_core::bsdf::basic::{BasicModel, BasicParams};
 use lamina_core::layered::{self, Estimator, LayeredParams, WalkConfig};
 use lamina_core::math::V3;
 use serde::Deserialize;
@@ -99,6 +100,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let results = match file.model.as_str() {
         "layered" => run_layered(&file, &queries),
+        "basic" => run_basic(&file, &queries),
         other => bail!(
             "{}: unknown model {other:?} (expected \"layered\" or \"basic\")",
             args.query
@@ -108,6 +110,29 @@ pub fn run(args: Args) -> Result<()> {
     let out = json!({ "results": results, "seconds": start.elapsed().as_secs_f64() });
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
+}
+
+/// The basic model is exact: standard errors are zero (cli.md).
+fn run_basic(file: &QueryFile, queries: &[Query]) -> Result<Vec<Value>> {
+    if file.estimator.is_some() {
+        bail!("`estimator` applies to the layered model only");
+    }
+    let p: BasicParams = serde_json::from_value(file.params.clone())
+        .map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
+    p.validate().map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
+    let (model, texel) = BasicModel::from_params(&p).map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
+    let zero = [0.0; 3];
+    Ok(queries
+        .iter()
+        .map(|q| match *q {
+            Query::Point(wi, wo) => json!({ "value": model.eval(&texel, wi, wo), "stderr": zero }),
+            Query::Albedo(wi) => {
+                let (r, t) = model.albedo(&texel, wi);
+                json!({ "reflectance": r, "transmittance": t,
+                        "stderr_reflectance": zero, "stderr_transmittance": zero })
+            }
+        })
+        .collect())
 }
 
 fn run_layered(file: &QueryFile, queries: &[Query]) -> Result<Vec<Value>> {

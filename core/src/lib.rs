@@ -14,3 +14,5 @@ pub mod image;
 pub mod layered;
 pub mod material;
 pub mod math;
+#[cfg(test)]
+pub(crate) mod testing;

@@ -332,6 +332,11 @@ impl CapRule {
             let phi = tau + BETA * tau.sin();
             let dphi = 1.0 + BETA * tau.cos();
             let (cp, sp) = (phi.cos(), phi.sin());
+            let az = Azimuth {
+                cos: cp,
+                sin: sp,
+                weight: dphi / n_phi as f64,
+            };
             let wo_z = |z: f64| match cap_normal(v, alpha, z, cp, sp) {
                 Some(m) => 2.0 * wi.dot(m) * m.z - mu,
                 None => -1.0,
@@ -350,31 +355,13 @@ impl CapRule {
                     if ok {
                         start = Some(cut);
                     } else if let Some(a) = start.take() {
-                        push_segment(
-                            &mut points,
-                            gl,
-                            a,
-                            cut,
-                            z_lo - eps,
-                            cp,
-                            sp,
-                            dphi / n_phi as f64,
-                        );
+                        push_segment(&mut points, gl, (a, cut), z_lo - eps, az);
                     }
                 }
                 prev = (z, ok);
             }
             if let Some(a) = start {
-                push_segment(
-                    &mut points,
-                    gl,
-                    a,
-                    1.0,
-                    z_lo - eps,
-                    cp,
-                    sp,
-                    dphi / n_phi as f64,
-                );
+                push_segment(&mut points, gl, (a, 1.0), z_lo - eps, az);
             }
         }
         Self { mu, points }
@@ -419,21 +406,26 @@ fn bisect(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
     0.5 * (a + b)
 }
 
+/// One azimuth of a [`CapRule`]: `cos φ`, `sin φ` and its weight.
+#[derive(Clone, Copy)]
+struct Azimuth {
+    cos: f64,
+    sin: f64,
+    weight: f64,
+}
+
+/// Gauss–Legendre points on `[a, b]` in the variable `t = ln(z − z0)`.
 fn push_segment(
     points: &mut Vec<(f64, f64, f64, f64)>,
     gl: &[(f64, f64)],
-    a: f64,
-    b: f64,
+    (a, b): (f64, f64),
     z0: f64,
-    cp: f64,
-    sp: f64,
-    w_phi: f64,
+    az: Azimuth,
 ) {
-    // z = z0 + e^t, Gauss–Legendre in t.
     let (ta, tb) = ((a - z0).ln(), (b - z0).ln());
     for &(x, w) in gl {
         let e = (ta + (tb - ta) * x).exp();
-        points.push((z0 + e, cp, sp, (tb - ta) * w * e * w_phi));
+        points.push((z0 + e, az.cos, az.sin, (tb - ta) * w * e * az.weight));
     }
 }
 
@@ -592,7 +584,7 @@ impl<T: Real> BasicModel<T> {
     /// `f_spec` of the side frame (`wi.z > 0`, `wo.z > 0`, both unit).
     fn f_spec(&self, side: usize, wi: V3<f64>, wo: V3<f64>) -> T {
         let h = (wi + wo).normalize();
-        if !(h.z > 0.0) {
+        if h.z.is_nan() || h.z <= 0.0 {
             return T::cst(0.0);
         }
         let alpha = self.roughness[side];
@@ -715,7 +707,7 @@ impl BasicModel<f64> {
             wo_s
         };
         let pdf = self.pdf_with(p, wi, wo);
-        if !(pdf > 0.0) {
+        if pdf.is_nan() || pdf <= 0.0 {
             return None;
         }
         let f = self.eval(texel, wi, wo);

@@ -237,10 +237,12 @@ impl RoughDielectric<f64> {
     }
 }
 
-/// `a` and `h` mirrored together so that `a` is in the upper hemisphere.
+/// `a` and the micro-normal `h` (given with `h.z > 0`) in the frame mirrored so that `a`
+/// is in the upper hemisphere, the micro-normal again facing up there: the mirror of
+/// `−h`, which faces `a` (mirroring `h` alone would point it down, where `D` is 0).
 fn orient(a: V3<f64>, h: V3<f64>) -> (V3<f64>, V3<f64>) {
     if a.z < 0.0 {
-        (a.flip_z(), h.flip_z())
+        (a.flip_z(), V3::new(-h.x, -h.y, h.z))
     } else {
         (a, h)
     }
@@ -278,6 +280,7 @@ mod tests {
             for _ in 0..200 {
                 let u = [s.next_f64(), s.next_f64(), s.next_f64()];
                 if let Some(smp) = i.sample(a, u) {
+                    assert!(smp.pdf > 0.0, "a sampled direction has a positive pdf");
                     let want = i.eval(a, smp.dir) * smp.dir.z.abs() / smp.pdf;
                     assert!(
                         (smp.weight - want).abs() <= 1e-9 * want.max(1e-9),
@@ -289,10 +292,12 @@ mod tests {
                 }
                 let u2 = [u[0], u[1]];
                 if let Some((b, w)) = i.sample_refraction(a, u2) {
+                    assert!(i.pdf_refraction(a, b) > 0.0);
                     let want = i.eval(a, b) * b.z.abs() / i.pdf_refraction(a, b);
                     assert!((w - want).abs() <= 1e-9 * want.max(1e-9));
                 }
                 if let Some((b, w)) = i.sample_reflection(a, u2) {
+                    assert!(i.pdf_reflection(a, b) > 0.0);
                     let want = i.eval(a, b) * b.z.abs() / i.pdf_reflection(a, b);
                     assert!((w - want).abs() <= 1e-9 * want.max(1e-9));
                 }

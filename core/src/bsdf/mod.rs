@@ -6,6 +6,8 @@
 //! 1/sr without cosine, `sample` a direction with weight `f |cos| / pdf`, `pdf` its density.
 
 pub mod basic;
+#[cfg(test)]
+mod chi2_tests;
 pub mod dielectric;
 pub mod fresnel;
 pub mod ggx;

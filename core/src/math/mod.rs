@@ -34,12 +34,8 @@ mod tests {
 
     #[test]
     fn exprel_matches_definition_and_limit() {
-        for &x in &[-30.0, -2.0, -1e-3, -1e-5, 0.0, 1e-6, 1e-3, 0.5, 3.0] {
-            let want = if x == 0.0 {
-                1.0
-            } else {
-                (x as f64).exp_m1() / x
-            };
+        for &x in &[-30.0f64, -2.0, -1e-3, -1e-5, 0.0, 1e-6, 1e-3, 0.5, 3.0] {
+            let want = if x == 0.0 { 1.0 } else { x.exp_m1() / x };
             assert!(
                 (exprel(x) - want).abs() <= 1e-12 * want.abs().max(1.0),
                 "x = {x}"

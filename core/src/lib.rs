@@ -10,9 +10,13 @@
 
 pub mod bsdf;
 pub mod bundle;
+pub mod examples;
+pub mod geometry;
 pub mod image;
+pub mod imageio;
 pub mod layered;
 pub mod material;
 pub mod math;
+pub mod rig;
 #[cfg(test)]
 pub(crate) mod testing;

@@ -24,12 +24,18 @@ struct Cli {
 enum Command {
     /// Evaluate a model's BSDF for a batch of direction pairs (cli.md).
     Bsdf(cmd::bsdf::Args),
+    /// Benchmarks (`lamina bench bsdf`): figures for BENCHMARKS.md.
+    Bench(cmd::bench::Args),
+    /// Check a bundle or material against bundle.md, printing every problem (cli.md).
+    Validate(cmd::validate::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
+        Command::Validate(a) => cmd::validate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

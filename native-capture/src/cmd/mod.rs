@@ -1,3 +1,5 @@
 //! One module per sub-command.
 
+pub mod bench;
 pub mod bsdf;
+pub mod validate;

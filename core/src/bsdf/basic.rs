@@ -14,28 +14,45 @@
 //! `f_ss = F(wi·h, η) D(h) G1(wi, h) G1(wo, h) / (4 μi μo)`, compensated for the energy that
 //! single scattering loses to multiple bounces between microfacets (Turquin 2019):
 //! `f_spec = f_ss · (1 + F0 (1 − E_ss(μo)) / E_ss(μo))`, `F0 = ((η−1)/(η+1))²`, where
-//! `E_ss(μ)` is the directional albedo of `f_ss` with `F ≡ 1` (paper Sec. 6.2: at roughness
-//! above ~0.5 the uncompensated lobe loses so much energy that the fit over-darkens).
+//! `E_ss(μ)` is the directional albedo of `f_ss` with `F ≡ 1` (paper Sec. 6.2: above roughness
+//! ~0.5 the uncompensated lobe loses so much energy that the fit over-fits dark views).
 //!
 //! **Lobe weights** — the paper's `w_D = w_T` hold "the residual energy of the GGX lobe":
 //! `w(μi) = 1 − E_spec(μi)`, `E_spec(μi) = ∫ f_spec(wi, wo) |wo.z| dwo` (reflection
 //! hemisphere). So the directional reflectance and transmittance are exactly
 //! `R = E_spec + w · diffuse_s` and `T = w · transmission` ([`BasicModel::albedo`]), and
-//! `R + T ≤ 1` whenever `diffuse_s + transmission ≤ 1` per channel.
+//! `R + T ≤ 1` whenever `diffuse_s + transmission ≤ 1` per channel and `E_spec ≤ 1`, which
+//! holds over the accepted parameter range ([`MAX_ROUGHNESS`], [`MAX_IOR`]).
+//!
+//! **Energy of the compensated lobe** — with `F ≡ 1` (`F0 = 1`) Turquin's lobe is
+//! `f_ss / E_ss(μo)`: in a white furnace the camera at `wo` sees
+//! `∫ f_ss(wi, wo) / E_ss(μo) |wi.z| dwi = 1` exactly (f_ss is reciprocal), so the lobe is
+//! lossless seen from any view. Integrated over `wo` for a fixed `wi` (as `E_spec` is) it
+//! is not: at α = 1 that reflectance is about 1.55 at μi = 0.05 and 0.81 at μi = 1. With
+//! a dielectric's small `F0` the factor stays near 1 and `E_spec` well below 1.
 //!
 //! **Tables** — `E_ss(μ)` and `E_spec(μ)` depend on the globals only, so they are computed
-//! once per set of globals ([`BasicModel::new`], about a millisecond) on a grid in μ
-//! and interpolated (Catmull–Rom). Each node is a 2-D quadrature in the sample domain of
-//! the visible normals (the spherical-cap form of Dupuy & Benyoub 2023): the directional
-//! albedo of a microfacet BRDF is the mean of `F(wi·m) G1(wo, m)` over visible normals, an
-//! integrand that stays smooth however small α is, integrated with Gauss–Legendre in the
-//! cap height and the midpoint rule in the (periodic, even) azimuth.
+//! once per set of globals ([`BasicModel::new`]: 40 μ nodes × ~400 quadrature points ×
+//! 2 tables × 2 sides, about 3–4 ms per side single-threaded in the test profile; equal
+//! roughnesses share one side's tables, distinct ones are built on two threads with the
+//! `parallel` feature) on a grid in μ and interpolated (Catmull–Rom). Each node is a 2-D
+//! quadrature in the sample domain of the visible normals (the spherical-cap form of
+//! Dupuy & Benyoub 2023, `CapRule`): the directional albedo of a microfacet BRDF is the
+//! mean of `F(wi·m) G1(wo, m)` over visible normals. The rule cuts the domain where `wo`
+//! crosses the horizon (the integrand's kink), uses a logarithmic height variable (the tail
+//! of small-α normals crowds near the cap's rim) and an azimuth warped toward the
+//! back-scattering side, so that 16 × 24 points give ~5e-5 relative accuracy from α = 0.02
+//! to 2; the tables agree with brute-force quadrature to ≲ 2e-4 (interpolation included)
+//! and the worked examples of `model.md` to 1.5e-5.
 //!
 //! **Derivatives** — everything is generic over [`Real`]. The tables are built in
-//! `Dual<2>` with respect to the side's α and η (a fixed sample domain: the derivative of
-//! the quadrature is the quadrature of the derivative) and lifted to `T` by the chain rule,
-//! so `BasicModel<Dual<N>>` gives exact first derivatives of every value with respect to
-//! the three RGB textures, both roughnesses and the ior.
+//! `Dual<2>` with respect to the side's α and η (with the quadrature points held fixed:
+//! the derivative of the quadrature is the quadrature of the derivative, and the cut
+//! points move nothing to first order since the integrand vanishes there) and lifted to
+//! `T` by the first-order chain rule, so `BasicModel<Dual<N>>` gives first derivatives of
+//! every value with respect to the three RGB textures, both roughnesses and the ior. The
+//! table derivatives are good to ~1e-3 relative (~1 % for α ≲ 0.05 at grazing μ); second
+//! derivatives (nested duals) are not supported.
 //!
 //! **Reciprocity** — `f_ss` is reciprocal, but the model as `model.md` defines it is not,
 //! in general: the compensation factor depends on μo only and the lobe weights on μi only.
@@ -292,6 +309,12 @@ pub(crate) fn gauss_legendre_01(n: usize) -> Vec<(f64, f64)> {
 /// cut where `wo.z` changes sign and each part where `wo.z > 0` gets its own
 /// Gauss–Legendre rule. The cut points are values (no derivatives): the integrand
 /// vanishes there, so moving them does not change the integral to first order.
+///
+/// Two changes of variable make the rule accurate at few points: the height is
+/// integrated in `t = ln(z − z_rim + 0.1 α²)` (for small α almost every normal comes from
+/// near `c = −v`, and the integrand changes on the scale of α² there), and the azimuth
+/// `φ = τ + 0.8 sin τ` with `τ` uniform crowds the points toward `φ = π`, where `−v`
+/// lies (a smooth, odd, periodic warp, so the midpoint rule stays spectrally accurate).
 #[derive(Clone, Debug, PartialEq)]
 struct CapRule {
     mu: f64,

@@ -25,3 +25,5 @@ mod par;
 pub mod raw;
 pub mod render;
 pub mod rig;
+#[cfg(test)]
+pub(crate) mod testing;

@@ -119,8 +119,10 @@ fn run_basic(file: &QueryFile, queries: &[Query]) -> Result<Vec<Value>> {
     }
     let p: BasicParams = serde_json::from_value(file.params.clone())
         .map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
-    p.validate().map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
-    let (model, texel) = BasicModel::from_params(&p).map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
+    p.validate()
+        .map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
+    let (model, texel) =
+        BasicModel::from_params(&p).map_err(|e| anyhow::anyhow!("basic params: {e}"))?;
     let zero = [0.0; 3];
     Ok(queries
         .iter()

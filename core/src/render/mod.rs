@@ -282,3 +282,6 @@ fn camera_stream(id: &str) -> u64 {
     }
     h << 24
 }
+
+#[cfg(test)]
+mod tests;

@@ -80,6 +80,10 @@ struct Walk<'a, T: Real> {
     /// 1 where interfaces are real scattering vertices, 0 when index-matched.
     n_if: u32,
     tally: [T; 2],
+    /// A point query's connection through the exit interface, sampled once per path and
+    /// shared by all its vertices: each vertex's connection stays an unbiased estimate,
+    /// and the interface is sampled once instead of at every vertex.
+    connection: Option<Option<Connection<T>>>,
 }
 
 /// One path sample. Point query: `[F(wi, wo), 0]`. Albedo query: the flux leaving
@@ -99,6 +103,7 @@ pub fn sample<T: Real>(
         rng,
         n_if: u32::from(!slab0.index_matched),
         tally: [T::cst(0.0); 2],
+        connection: None,
     };
     walk.run(wi, query);
     walk.tally
@@ -131,6 +136,7 @@ fn ratio<T: Real>(
 
 /// A connection toward the exit for a point query: the travel direction `e` inside, its
 /// cosine, the exit, and the factor `f̃(wo, b) / pdf(b)` (`1/|wo.z|` when index-matched).
+#[derive(Clone, Copy)]
 struct Connection<T> {
     e: V3<f64>,
     mu_e: f64,
@@ -327,8 +333,17 @@ impl<T: Real> Walk<'_, T> {
         }
     }
 
-    /// A connection through the exit interface toward `wo`.
+    /// A connection through the exit interface toward `wo` (sampled on first use).
     fn point_connection(&mut self, wo: V3<f64>) -> Option<Connection<T>> {
+        if let Some(c) = self.connection {
+            return c;
+        }
+        let c = self.sample_connection(wo);
+        self.connection = Some(c);
+        c
+    }
+
+    fn sample_connection(&mut self, wo: V3<f64>) -> Option<Connection<T>> {
         let back = wo.z < 0.0;
         let exit = Self::side(back);
         if self.slab0.index_matched {

@@ -37,8 +37,10 @@ pub struct Args {
     /// Captures to mark `holdout`: light ids, camera ids or `camera_light` pairs, comma-separated.
     #[arg(long, value_delimiter = ',')]
     pub holdout: Vec<String>,
-    /// Samples per pixel (each one a layered Monte Carlo path).
-    #[arg(long, default_value_t = 16)]
+    /// Samples per pixel: footprint positions, each with one layered Monte Carlo path
+    /// (noise falls as 1/√spp; the default 4 gives ~25 % per pixel for the examples'
+    /// layered model, 64 gives ~6 %).
+    #[arg(long, default_value_t = 4)]
     pub spp: u32,
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

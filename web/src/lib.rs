@@ -1,7 +1,7 @@
-//! wasm-bindgen bindings of `lamina-core` for the page and its Web Workers.
-//!
-//! For now this exposes the library's version and a BSDF query, so the page can prove
-//! that the core runs in the browser; the viewer and the fitter's bindings come later.
+//! The browser side of Lamina: WGSL versions of both appearance models, the wgpu viewer,
+//! and the wasm-bindgen bindings of `lamina-core` that the page calls.
+
+pub mod shaders;
 
 use wasm_bindgen::prelude::*;
 

@@ -2,6 +2,8 @@
 //! and the wasm-bindgen bindings of `lamina-core` that the page calls.
 
 pub mod shaders;
+pub mod tables;
+pub mod viewer;
 
 use wasm_bindgen::prelude::*;
 

@@ -18,3 +18,5 @@ pub const LAYERED: &str = include_str!("wgsl/layered.wgsl");
 pub fn with_models(main: &str) -> String {
     format!("{COMMON}\n{BASIC}\n{LAYERED}\n{main}")
 }
+/// The viewer's passes (mesh accumulation and display).
+pub const VIEWER: &str = include_str!("wgsl/viewer.wgsl");

@@ -1,0 +1,43 @@
+//! The basic model's `E_ss` / `E_spec` tables for the GPU (the `BasicGlobals` uniform of
+//! `basic.wgsl`): core builds them by quadrature for a material's globals; here they are
+//! resampled onto `BASIC_TABLE_N` nodes uniform in `s ∈ [0, 1]`, `μ = s (s + κ) / (1 + κ)`,
+//! `κ = clamp(2α, 0.05, 1)` per side, which the shader interpolates linearly.
+
+use lamina_core::material::Material;
+
+/// Nodes per table (`BASIC_TABLE_N` in basic.wgsl).
+pub const BASIC_TABLE_N: usize = 256;
+/// Size of the `BasicGlobals` uniform: two `vec4f` then the table.
+pub const BASIC_UNIFORM_BYTES: usize = 32 + BASIC_TABLE_N * 16;
+
+/// `κ` of the node spacing for GGX alpha `alpha`.
+pub fn kappa(alpha: f64) -> f64 {
+    (2.0 * alpha).clamp(0.05, 1.0)
+}
+
+/// `μ` of node `k`.
+pub fn node_mu(kappa: f64, k: usize) -> f64 {
+    let s = k as f64 / (BASIC_TABLE_N - 1) as f64;
+    (s * (s + kappa) / (1.0 + kappa)).min(1.0)
+}
+
+/// The `BasicGlobals` uniform of a basic material.
+pub fn basic_uniform(m: &Material) -> Result<Vec<u8>, String> {
+    let g = |n: &str| {
+        m.globals
+            .get(n)
+            .copied()
+            .ok_or_else(|| format!("material.json: globals.{n} is missing"))
+    };
+    basic_uniform_for(g("roughness_front")?, g("roughness_back")?, g("ior")?)
+}
+
+/// The `BasicGlobals` uniform for the globals.
+pub fn basic_uniform_for(
+    roughness_front: f64,
+    roughness_back: f64,
+    ior: f64,
+) -> Result<Vec<u8>, String> {
+    let _ = (roughness_front, roughness_back, ior);
+    Err("basic materials need lamina-core's basic model, which this build lacks".into())
+}

@@ -1,6 +1,9 @@
 //! The browser side of Lamina: WGSL versions of both appearance models, the wgpu viewer,
 //! and the wasm-bindgen bindings of `lamina-core` that the page calls.
 
+#[cfg(target_arch = "wasm32")]
+pub mod app;
+pub mod lobe;
 pub mod shaders;
 pub mod tables;
 pub mod viewer;

@@ -41,3 +41,15 @@ pub fn basic_uniform_for(
     let _ = (roughness_front, roughness_back, ior);
     Err("basic materials need lamina-core's basic model, which this build lacks".into())
 }
+
+/// The basic model's `F(wi, wo)` at texel `(i, j)` of a basic material (for lobe plots).
+pub fn basic_eval(
+    m: &Material,
+    i: usize,
+    j: usize,
+    wi: lamina_core::math::V3<f64>,
+    wo: lamina_core::math::V3<f64>,
+) -> Result<[f64; 3], String> {
+    let _ = (m.basic_at(i, j), wi, wo);
+    Err("basic materials need lamina-core's basic model, which this build lacks".into())
+}

@@ -313,6 +313,10 @@ impl Renderer {
         &self.device
     }
 
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+
     pub fn size(&self) -> (u32, u32) {
         (self.width, self.height)
     }

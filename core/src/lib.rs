@@ -13,6 +13,7 @@ pub mod bundle;
 pub mod examples;
 pub mod geometry;
 pub mod image;
+pub mod imageio;
 pub mod layered;
 pub mod material;
 pub mod math;

@@ -26,6 +26,8 @@ enum Command {
     Bsdf(cmd::bsdf::Args),
     /// Benchmarks (`lamina bench bsdf`): figures for BENCHMARKS.md.
     Bench(cmd::bench::Args),
+    /// Check a bundle or material against bundle.md, printing every problem (cli.md).
+    Validate(cmd::validate::Args),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Bsdf(a) => cmd::bsdf::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Validate(a) => cmd::validate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -125,8 +125,9 @@ impl Viewer {
     #[wasm_bindgen(js_name = loadDemo)]
     pub fn load_demo(&mut self, resolution: usize) -> Result<(), JsError> {
         let seed = 1;
-        let layered = lamina_core::examples::make("example:leaf", ModelKind::Layered, resolution, seed)
-            .map_err(err)?;
+        let layered =
+            lamina_core::examples::make("example:leaf", ModelKind::Layered, resolution, seed)
+                .map_err(err)?;
         let basic = lamina_core::examples::make("example:leaf", ModelKind::Basic, resolution, seed)
             .map_err(err)?;
         self.basic = Some(basic);
@@ -193,7 +194,8 @@ impl Viewer {
     /// Draws one frame; returns the number of samples in the displayed image.
     pub fn frame(&mut self) -> Result<u32, JsError> {
         let tex = match self.surface.get_current_texture() {
-            wgpu::CurrentSurfaceTexture::Success(t) | wgpu::CurrentSurfaceTexture::Suboptimal(t) => t,
+            wgpu::CurrentSurfaceTexture::Success(t)
+            | wgpu::CurrentSurfaceTexture::Suboptimal(t) => t,
             wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
                 self.surface.configure(self.renderer.device(), &self.config);
                 return Ok(self.renderer.samples());
@@ -322,7 +324,10 @@ impl Viewer {
     /// `{"<model>": [{"cos_i": c, "theta_deg": [...], "value": [[r,g,b], ...]}, ...]}`.
     pub fn lobes(&self, i: usize, j: usize, samples: u64) -> Result<String, JsError> {
         let mut out = serde_json::Map::new();
-        for m in [self.basic.as_ref(), self.layered.as_ref()].into_iter().flatten() {
+        for m in [self.basic.as_ref(), self.layered.as_ref()]
+            .into_iter()
+            .flatten()
+        {
             if i >= m.width || j >= m.height {
                 return Err(err(format!(
                     "texel ({i}, {j}) is outside the {}×{} material",

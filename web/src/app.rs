@@ -22,6 +22,8 @@ pub struct Viewer {
     basic: Option<Material>,
     layered: Option<Material>,
     active: ModelKind,
+    /// The last capture bundle loaded (compare mode).
+    bundle: Option<lamina_core::bundle::Bundle>,
 }
 
 fn err(msg: impl std::fmt::Display) -> JsError {
@@ -99,6 +101,7 @@ pub async fn create_viewer(canvas: HtmlCanvasElement) -> Result<Viewer, JsError>
         basic: None,
         layered: None,
         active: ModelKind::Layered,
+        bundle: None,
     })
 }
 
@@ -133,6 +136,51 @@ impl Viewer {
         self.basic = Some(basic);
         self.layered = Some(layered);
         self.show(ModelKind::Layered)
+    }
+
+    /// Loads a dropped or picked file: a fitted material (`.laminamat`) is shown at once;
+    /// a capture bundle (`.lamina`) is kept for compare mode. Returns a one-line summary;
+    /// a bad upload throws the validator's messages (one per line), naming the file.
+    #[wasm_bindgen(js_name = loadFile)]
+    pub fn load_file(&mut self, name: &str, bytes: &[u8]) -> Result<String, JsError> {
+        use lamina_core::bundle::io;
+        let files = io::zip_to_files(bytes).map_err(|e| err(format!("{name}: {e}")))?;
+        let problems = |v: Vec<io::BundleError>| {
+            let lines: Vec<String> = v.iter().map(|e| e.to_string()).collect();
+            err(format!("{name}: {}", lines.join("\n")))
+        };
+        match io::detect_files(&files) {
+            Some(io::Artifact::Material) => {
+                let m = io::check_material_files(&files).map_err(problems)?;
+                let model = m.model;
+                let summary = format!(
+                    "{name}: {} material, {}×{} texels",
+                    model_name(model),
+                    m.width,
+                    m.height
+                );
+                match model {
+                    ModelKind::Basic => self.basic = Some(m),
+                    ModelKind::Layered => self.layered = Some(m),
+                }
+                self.show(model)?;
+                Ok(summary)
+            }
+            Some(io::Artifact::Bundle) => {
+                let b = io::check_bundle_files(&files).map_err(problems)?;
+                let summary = format!(
+                    "{name}: capture bundle, {} cameras, {} lights, {} captures",
+                    b.manifest.cameras.len(),
+                    b.manifest.lights.len(),
+                    b.manifest.captures.len()
+                );
+                self.bundle = Some(b);
+                Ok(summary)
+            }
+            None => Err(err(format!(
+                "{name}: neither manifest.json (a .lamina capture bundle) nor material.json (a .laminamat material) at the root of the archive"
+            ))),
+        }
     }
 
     /// Shows a loaded material of the given model ("basic" or "layered").

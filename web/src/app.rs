@@ -5,6 +5,7 @@
 //! exceptions carrying the validator's message.
 
 use crate::lobe;
+use crate::upload::{self, Upload};
 use crate::viewer::{Renderer, ToneMap, View};
 use lamina_core::material::{Material, ModelKind};
 use wasm_bindgen::prelude::*;
@@ -28,6 +29,14 @@ pub struct Viewer {
 
 fn err(msg: impl std::fmt::Display) -> JsError {
     JsError::new(&msg.to_string())
+}
+
+/// Reads and checks an upload without a viewer: its summary, or throws the validator's
+/// messages.
+#[wasm_bindgen(js_name = checkUpload)]
+pub fn check_upload(name: &str, bytes: &[u8]) -> Result<String, JsError> {
+    let u = upload::parse(name, bytes).map_err(err)?;
+    Ok(upload::summary(name, &u))
 }
 
 /// Creates the viewer on `canvas` (its current size in device pixels).
@@ -143,44 +152,20 @@ impl Viewer {
     /// a bad upload throws the validator's messages (one per line), naming the file.
     #[wasm_bindgen(js_name = loadFile)]
     pub fn load_file(&mut self, name: &str, bytes: &[u8]) -> Result<String, JsError> {
-        use lamina_core::bundle::io;
-        let files = io::zip_to_files(bytes).map_err(|e| err(format!("{name}: {e}")))?;
-        let problems = |v: Vec<io::BundleError>| {
-            let lines: Vec<String> = v.iter().map(|e| e.to_string()).collect();
-            err(format!("{name}: {}", lines.join("\n")))
-        };
-        match io::detect_files(&files) {
-            Some(io::Artifact::Material) => {
-                let m = io::check_material_files(&files).map_err(problems)?;
+        let u = upload::parse(name, bytes).map_err(err)?;
+        let line = upload::summary(name, &u);
+        match u {
+            Upload::Material(m) => {
                 let model = m.model;
-                let summary = format!(
-                    "{name}: {} material, {}×{} texels",
-                    model_name(model),
-                    m.width,
-                    m.height
-                );
                 match model {
-                    ModelKind::Basic => self.basic = Some(m),
-                    ModelKind::Layered => self.layered = Some(m),
+                    ModelKind::Basic => self.basic = Some(*m),
+                    ModelKind::Layered => self.layered = Some(*m),
                 }
                 self.show(model)?;
-                Ok(summary)
             }
-            Some(io::Artifact::Bundle) => {
-                let b = io::check_bundle_files(&files).map_err(problems)?;
-                let summary = format!(
-                    "{name}: capture bundle, {} cameras, {} lights, {} captures",
-                    b.manifest.cameras.len(),
-                    b.manifest.lights.len(),
-                    b.manifest.captures.len()
-                );
-                self.bundle = Some(b);
-                Ok(summary)
-            }
-            None => Err(err(format!(
-                "{name}: neither manifest.json (a .lamina capture bundle) nor material.json (a .laminamat material) at the root of the archive"
-            ))),
+            Upload::Bundle(b) => self.bundle = Some(*b),
         }
+        Ok(line)
     }
 
     /// Shows a loaded material of the given model ("basic" or "layered").

@@ -6,6 +6,7 @@ pub mod app;
 pub mod lobe;
 pub mod shaders;
 pub mod tables;
+pub mod upload;
 pub mod viewer;
 
 use wasm_bindgen::prelude::*;

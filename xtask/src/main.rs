@@ -54,7 +54,10 @@ fn main() -> Result<()> {
 
 fn root() -> Result<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    Ok(dir.parent().context("xtask has no parent folder")?.to_path_buf())
+    Ok(dir
+        .parent()
+        .context("xtask has no parent folder")?
+        .to_path_buf())
 }
 
 fn run(cmd: &mut Command) -> Result<()> {
@@ -79,9 +82,12 @@ fn target_dir(root: &Path) -> PathBuf {
 }
 
 fn ensure_wasm_target() -> Result<()> {
-    let installed = output(Command::new("rustup").args(["target", "list", "--installed"]))
-        .unwrap_or_default();
-    if !installed.lines().any(|l| l.trim() == "wasm32-unknown-unknown") {
+    let installed =
+        output(Command::new("rustup").args(["target", "list", "--installed"])).unwrap_or_default();
+    if !installed
+        .lines()
+        .any(|l| l.trim() == "wasm32-unknown-unknown")
+    {
         run(Command::new("rustup").args(["target", "add", "wasm32-unknown-unknown"]))?;
     }
     Ok(())
@@ -236,7 +242,9 @@ fn handle(dir: &Path, mut stream: TcpStream) -> Result<()> {
     };
     let file = dir.join(rel.trim_start_matches('/'));
     let ok = !rel.split('/').any(|c| c == "..")
-        && file.canonicalize().is_ok_and(|f| f.starts_with(dir) && f.is_file());
+        && file
+            .canonicalize()
+            .is_ok_and(|f| f.starts_with(dir) && f.is_file());
     if !(method == "GET" || method == "HEAD") || !ok {
         let body = b"not found";
         write!(

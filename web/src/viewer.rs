@@ -612,9 +612,13 @@ impl Renderer {
         // Native: block until the copy is done; on the web the browser drives it.
         #[cfg(not(target_arch = "wasm32"))]
         let _ = device.poll(wgpu::PollType::wait_indefinitely());
-        #[cfg(target_arch = "wasm32")]
-        let _ = &device;
         async move {
+            // WebGL2: wgpu-core completes mappings when polled; WebGPU: the browser does.
+            #[cfg(target_arch = "wasm32")]
+            while !slot.is_ready() {
+                let _ = device.poll(wgpu::PollType::Poll);
+                yield_to_browser().await;
+            }
             slot.await
                 .map_err(|e| format!("reading the image back failed: {e}"))?;
             let data = buf
@@ -1012,6 +1016,11 @@ impl<T> Clone for Oneshot<T> {
 }
 
 impl<T> Oneshot<T> {
+    #[cfg(target_arch = "wasm32")]
+    fn is_ready(&self) -> bool {
+        self.inner.lock().map(|g| g.0.is_some()).unwrap_or(true)
+    }
+
     fn send(&self, v: T) {
         if let Ok(mut g) = self.inner.lock() {
             g.0 = Some(v);
@@ -1036,4 +1045,15 @@ impl<T> Future for Oneshot<T> {
             Err(_) => Poll::Pending,
         }
     }
+}
+
+/// Lets the browser run for a couple of milliseconds (a `setTimeout` promise).
+#[cfg(target_arch = "wasm32")]
+async fn yield_to_browser() {
+    let p = js_sys::Promise::new(&mut |resolve, _| {
+        if let Some(w) = web_sys::window() {
+            let _ = w.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, 2);
+        }
+    });
+    let _ = wasm_bindgen_futures::JsFuture::from(p).await;
 }

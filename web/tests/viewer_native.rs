@@ -2,6 +2,8 @@
 //! mesh appears where the mask is, channel views show the textures, and the layered
 //! view's progressive Monte Carlo converges.
 
+#![allow(clippy::expect_used)]
+
 mod common;
 
 use lamina_core::bundle::ObjectPlane;

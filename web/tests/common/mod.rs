@@ -1,7 +1,7 @@
 //! A headless wgpu device (Vulkan; llvmpipe in CI) and a one-shot compute dispatch for
 //! the shader tests.
 
-#![allow(dead_code)]
+#![allow(dead_code, clippy::expect_used, clippy::unwrap_used)]
 
 use wgpu::util::DeviceExt;
 
@@ -122,8 +122,7 @@ pub fn dispatch(
     if let Some(e) = pollster::block_on(scope.pop()) {
         panic!("wgpu validation error: {e}");
     }
-    let bytes = slice.get_mapped_range().expect("mapped").to_vec();
-    bytes
+    slice.get_mapped_range().expect("mapped").to_vec()
 }
 
 pub fn f32s(bytes: &[u8]) -> Vec<f32> {

@@ -17,7 +17,13 @@ fi
 rustup component list --installed 2>/dev/null | grep -q '^clippy' || rustup component add clippy
 rustup component list --installed 2>/dev/null | grep -q '^rustfmt' || rustup component add rustfmt
 
-PACKAGES=(pkg-config libaravis-dev libusb-1.0-0-dev libglib2.0-dev)
+# Debian packages: Aravis and libusb for the cameras (native-capture); Vulkan on llvmpipe
+# for the native shader tests; headless Chromium + chromedriver for wasm-bindgen-test and
+# the browser end-to-end tests. Node.js and npm only where the machine has none.
+PACKAGES=(pkg-config libaravis-dev libusb-1.0-0-dev libglib2.0-dev
+  mesa-vulkan-drivers libvulkan1 chromium chromium-driver)
+command -v node >/dev/null 2>&1 || PACKAGES+=(nodejs)
+command -v npm >/dev/null 2>&1 || PACKAGES+=(npm)
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -25,18 +31,25 @@ for p in "${PACKAGES[@]}"; do
     missing+=("$p")
   fi
 done
-
-if [ "${#missing[@]}" -eq 0 ]; then
-  echo "install-deps: Debian packages present (${PACKAGES[*]})"
-  exit 0
+if [ "${#missing[@]}" -gt 0 ]; then
+  if [ "$(id -u)" -ne 0 ]; then
+    echo "install-deps: missing Debian packages ${missing[*]}; run as root to install them" >&2
+    exit 1
+  fi
+  echo "install-deps: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}"
+else
+  echo "install-deps: Debian packages present"
 fi
 
-if [ "$(id -u)" -ne 0 ]; then
-  echo "install-deps: missing Debian packages ${missing[*]}; run as root to install them" >&2
-  exit 1
+# The pinned wasm-bindgen-cli (= the workspace's wasm-bindgen pin), and www/'s npm
+# packages (binaryen's wasm-opt, playwright-core).
+WASM_BINDGEN_VERSION=0.2.130
+if [ "$(wasm-bindgen --version 2>/dev/null | awk '{print $2}')" != "$WASM_BINDGEN_VERSION" ]; then
+  cargo install wasm-bindgen-cli --version "$WASM_BINDGEN_VERSION"
 fi
-
-echo "install-deps: installing ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq --no-install-recommends "${missing[@]}"
+if [ ! -f www/node_modules/.package-lock.json ] || [ www/package-lock.json -nt www/node_modules/.package-lock.json ]; then
+  (cd www && npm ci --no-audit --no-fund)
+fi

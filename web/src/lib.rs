@@ -1,7 +1,13 @@
-//! wasm-bindgen bindings of `lamina-core` for the page and its Web Workers.
-//!
-//! For now this exposes the library's version and a BSDF query, so the page can prove
-//! that the core runs in the browser; the viewer and the fitter's bindings come later.
+//! The browser side of Lamina: WGSL versions of both appearance models, the wgpu viewer,
+//! and the wasm-bindgen bindings of `lamina-core` that the page calls.
+
+#[cfg(target_arch = "wasm32")]
+pub mod app;
+pub mod lobe;
+pub mod shaders;
+pub mod tables;
+pub mod upload;
+pub mod viewer;
 
 use wasm_bindgen::prelude::*;
 

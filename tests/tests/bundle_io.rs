@@ -991,7 +991,7 @@ fn material_values_out_of_range() {
         &["thickness_front.exr", "NaN"],
     );
     for (name, v, range) in [
-        ("roughness_front", 0.0, "(0, 1]"),
+        ("roughness_front", 0.0, "(0, 2]"),
         ("ior", 0.9, "[1, 3]"),
         ("g_back", 1.0, "(-1, 1)"),
     ] {

@@ -68,7 +68,7 @@ pub const AXIS_TOLERANCE: f64 = 1e-3;
 pub const RIGID_TOLERANCE: f64 = 1e-4;
 
 /// Largest GGX alpha accepted for `roughness_front` / `roughness_back` (they must be > 0).
-pub const MAX_ROUGHNESS: f64 = 1.0;
+pub const MAX_ROUGHNESS: f64 = crate::bsdf::basic::MAX_ROUGHNESS;
 /// Smallest `ior` (1 = index-matched interfaces, `model.md`).
 pub const MIN_IOR: f64 = 1.0;
 /// Largest `ior` (natural dielectrics stay below ~2.5).

@@ -3,10 +3,14 @@
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use lamina_core::bundle::{io, Manifest};
+use lamina_core::bundle::{CameraSpec, LightSpec};
 use lamina_core::examples;
 use lamina_core::material::{Material, ModelKind};
+use lamina_core::render::{CameraImages, RenderOptions, Scene};
 use lamina_core::rig::{self, RigSource};
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
 
 /// A material argument: `example:leaf` / `example:paper` (made procedurally with `model`,
 /// `texture_resolution` texels along y and `seed`), or a material folder / `.laminamat`.
@@ -76,4 +80,30 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
         Ok(n)
     };
     Ok((parse(w)?, parse(h)?))
+}
+
+/// Render one camera under `lights` on a worker thread while `bar` shows finished rows
+/// (offset by `rows_before`, for renders of several cameras under one bar).
+pub fn render_with_progress(
+    scene: &Scene<'_>,
+    camera: &CameraSpec,
+    lights: &[&LightSpec],
+    opts: &RenderOptions,
+    bar: &ProgressBar,
+    rows_before: u64,
+) -> Result<CameraImages> {
+    let rows = AtomicUsize::new(0);
+    let cancel = AtomicBool::new(false);
+    let out = std::thread::scope(|s| {
+        let job = s.spawn(|| scene.render_camera(camera, lights, opts, &rows, &cancel));
+        while !job.is_finished() {
+            bar.set_position(rows_before + rows.load(Ordering::Relaxed) as u64);
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        job.join()
+    });
+    match out {
+        Ok(r) => Ok(r?),
+        Err(_) => anyhow::bail!("the renderer stopped unexpectedly"),
+    }
 }

@@ -2,15 +2,13 @@
 //! material — the same measurement model as `simulate`, so a held-out photo and its
 //! render compare pixel for pixel.
 
-use super::common::{load_material, progress};
+use super::common::{load_material, progress, render_with_progress};
 use anyhow::{Context, Result};
 use lamina_core::bundle::io;
 use lamina_core::layered::{Estimator, WalkConfig};
 use lamina_core::material::ModelKind;
 use lamina_core::render::{RenderOptions, Scene};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::Duration;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -63,21 +61,9 @@ pub fn run(args: Args) -> Result<()> {
     };
     let scene = Scene::new(&material, opts.walk).context("preparing the material")?;
     let bar = progress(u64::from(cam.height), "rendering");
-    let rows = AtomicUsize::new(0);
-    let cancel = AtomicBool::new(false);
-    let out = std::thread::scope(|s| {
-        let job = s.spawn(|| scene.render_camera(cam, &[light], &opts, &rows, &cancel));
-        while !job.is_finished() {
-            bar.set_position(rows.load(Ordering::Relaxed) as u64);
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        job.join()
-    });
+    let out = render_with_progress(&scene, cam, &[light], &opts, &bar, 0);
     bar.finish_and_clear();
-    let mut out = match out {
-        Ok(r) => r?,
-        Err(_) => anyhow::bail!("the renderer stopped unexpectedly"),
-    };
+    let mut out = out?;
     let image = out.images.swap_remove(0);
     let exr = lamina_core::imageio::encode_exr_rgb(&image)?;
     io::native::write_file_atomic(&args.out, &exr)

@@ -2,7 +2,7 @@
 //! every (camera, light) pair rendered with the measurement model of `model.md`, with
 //! optional camera noise and held-out captures — written as a bundle.
 
-use super::common::{load_material, load_rig, parse_size, progress};
+use super::common::{load_material, load_rig, parse_size, progress, render_with_progress};
 use anyhow::{bail, Context, Result};
 use lamina_core::bundle::{io, Bundle, CaptureSpec};
 use lamina_core::image::RgbImage;
@@ -14,8 +14,7 @@ use lamina_core::render::{RenderOptions, Scene};
 use lamina_core::rig;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -118,7 +117,6 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let total_rows: u64 = manifest.cameras.iter().map(|c| u64::from(c.height)).sum();
     let bar = progress(total_rows, "rendering");
-    let cancel = AtomicBool::new(false);
     let lights: Vec<_> = manifest.lights.iter().collect();
     let mut captures = Vec::new();
     let mut images = Vec::new();
@@ -128,19 +126,7 @@ pub fn run(args: Args) -> Result<()> {
     // Mean relative Monte Carlo standard error of lit object pixels (before camera noise).
     let (mut noise_sum, mut noise_n) = (0.0f64, 0.0f64);
     for (ci, cam) in manifest.cameras.iter().enumerate() {
-        let rows = AtomicUsize::new(0);
-        let rendered = std::thread::scope(|s| {
-            let job = s.spawn(|| scene.render_camera(cam, &lights, &opts, &rows, &cancel));
-            while !job.is_finished() {
-                bar.set_position(done_before + rows.load(Ordering::Relaxed) as u64);
-                std::thread::sleep(Duration::from_millis(100));
-            }
-            job.join()
-        });
-        let rendered = match rendered {
-            Ok(r) => r?,
-            Err(_) => bail!("the renderer stopped unexpectedly"),
-        };
+        let rendered = render_with_progress(&scene, cam, &lights, &opts, &bar, done_before)?;
         done_before += u64::from(cam.height);
         for (img, var) in rendered.images.iter().zip(&rendered.variance) {
             for (p, v) in img.data.iter().zip(&var.data) {

@@ -23,4 +23,12 @@ echo "== web: page build and end-to-end tests (WebGPU on SwiftShader, WebGL2)"
 cargo xtask www
 ref="$(mktemp -d)/demo-basic-400x300.rgba"
 cargo run -q -p lamina-web --profile test --locked --example render_demo -- basic 400 300 "$ref"
-(cd www && LAMINA_DEMO_REF="$ref" node --test e2e/)
+# Compare mode: a small simulated bundle, its ground truth, and an unrelated material.
+sim="$(mktemp -d)"
+cargo run -q -p lamina-native --profile test --locked -- simulate --material example:leaf --rig paper \
+  --resolution 96x80 --texture-resolution 64 --spp 16 --out "$sim/sim.lamina" --truth "$sim/truth.laminamat"
+cargo run -q -p lamina-native --profile test --locked -- simulate --material example:paper --model basic \
+  --rig paper --resolution 8x8 --texture-resolution 32 --spp 1 --out "$sim/paper.lamina" \
+  --truth "$sim/paper.laminamat"
+(cd www && LAMINA_DEMO_REF="$ref" LAMINA_SIM_BUNDLE="$sim/sim.lamina" LAMINA_SIM_TRUTH="$sim/truth.laminamat" \
+  LAMINA_OTHER_MAT="$sim/paper.laminamat" node --test e2e/)

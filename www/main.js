@@ -52,12 +52,85 @@ async function openFile(file) {
   try {
     const summary = state.viewer.loadFile(file.name, bytes);
     state.loads.push(summary);
-    $("compare-info").textContent = summary;
+    if (JSON.parse(state.viewer.captures()).length) {
+      if (/capture bundle/.test(summary)) $("compare-info").textContent = summary;
+      else $("cmp-note").textContent = `${summary} — press Compare to render it.`;
+    }
+    fillCaptures();
     fillSelects();
     status();
   } catch (e) {
     showError(e.message ?? String(e));
   }
+}
+
+// Compare mode: a capture's photo against core's render of its camera and light with the
+// shown material, a flip between them, and a false-colour error map with the RMSE.
+const MAX_COMPARE_PIXELS = 160 * 120; // the renderer runs single-threaded here
+const cmp = { result: null, mode: "photo", flipTimer: null, busy: false, runs: 0 };
+state.compare = cmp;
+
+function fillCaptures() {
+  const caps = JSON.parse(state.viewer.captures());
+  $("compare-ui").hidden = caps.length === 0;
+  $("capture").innerHTML = caps.map((c) =>
+    `<option value="${c.index}">${c.camera} (${c.camera_side}) · ${c.light} (${c.light_side})${c.holdout ? " · holdout" : ""}</option>`).join("");
+}
+
+function drawCompare() {
+  const r = cmp.result;
+  if (!r) return;
+  const which = cmp.mode === "flip" ? cmp.flipShown : cmp.mode;
+  const rgba = state.viewer.compareImage(which);
+  const c = $("cmp-canvas");
+  c.width = r.width; c.height = r.height;
+  c.style.height = `${(320 * r.height) / r.width}px`;
+  c.getContext("2d").putImageData(new ImageData(new Uint8ClampedArray(rgba), r.width, r.height), 0, 0);
+  $("cmp-shown").textContent = which === "error"
+    ? `relative error (render − photo), blue −${r.error_range.toFixed(2)} · white 0 · red +${r.error_range.toFixed(2)} of the photo's RMS`
+    : `${which}${cmp.mode === "flip" ? " (flipping)" : ""}`;
+  cmp.shown = which;
+}
+
+function setCompareMode(mode) {
+  cmp.mode = mode;
+  for (const m of ["photo", "render", "flip", "error"]) $(`cmp-${m}`).classList.toggle("on", m === mode);
+  clearInterval(cmp.flipTimer);
+  cmp.flipTimer = null;
+  if (mode === "flip") {
+    cmp.flipShown = "photo";
+    cmp.flipTimer = setInterval(() => {
+      cmp.flipShown = cmp.flipShown === "photo" ? "render" : "photo";
+      try { drawCompare(); } catch (e) { showError(e.message ?? String(e)); }
+    }, 700);
+  }
+  drawCompare();
+}
+
+function runCompare() {
+  if (cmp.busy) return;
+  cmp.busy = true;
+  $("rmse").textContent = "rendering…";
+  const index = +$("capture").value, spp = Math.max(1, +$("cmp-spp").value || 4);
+  setTimeout(() => {
+    try {
+      const t0 = performance.now();
+      const r = JSON.parse(state.viewer.compare(index, spp, MAX_COMPARE_PIXELS));
+      r.ms = performance.now() - t0;
+      cmp.result = r;
+      cmp.runs += 1;
+      $("rmse").textContent = `relative RMSE ${r.rmse.toFixed(4)} over ${r.pixels} object pixels`;
+      $("cmp-note").textContent = `${r.model} model, ${r.spp} spp, ${r.width}×${r.height}` +
+        (r.scale > 1 ? ` (rendered at 1/${r.scale} of the camera's resolution to stay fast; photo averaged to match)` : "") +
+        `, ${Math.round(r.ms)} ms. Monte Carlo noise of photo and render adds to the RMSE.`;
+      setCompareMode(cmp.mode);
+    } catch (e) {
+      $("rmse").textContent = "";
+      showError(e.message ?? String(e));
+    } finally {
+      cmp.busy = false;
+    }
+  }, 10);
 }
 
 function drawLobes(data, texel) {
@@ -139,8 +212,8 @@ function wire() {
   canvas.addEventListener("wheel", (e) => { e.preventDefault(); v.zoom(Math.exp(e.deltaY * 0.001)); }, { passive: false });
   $("model").onchange = (e) => { try { v.showModel(e.target.value); fillSelects(); } catch (x) { showError(x.message); } };
   $("viewsel").onchange = (e) => v.setView(e.target.value);
-  $("tonemap").onchange = (e) => v.setToneMap(e.target.value);
-  $("exposure").oninput = (e) => { v.setExposure(+e.target.value); $("exposure-v").textContent = e.target.value; v.frame(); };
+  $("tonemap").onchange = (e) => { v.setToneMap(e.target.value); drawCompare(); };
+  $("exposure").oninput = (e) => { v.setExposure(+e.target.value); $("exposure-v").textContent = e.target.value; v.frame(); drawCompare(); };
   $("power").oninput = (e) => v.setLightPower(Math.pow(2, +e.target.value));
   $("bounces").onchange = (e) => v.setMaxBounces(+e.target.value);
   $("front").onclick = () => { v.setLightSide(true); $("front").classList.add("on"); $("back").classList.remove("on"); };
@@ -155,6 +228,8 @@ function wire() {
     a.href = c.toDataURL("image/png");
     a.click();
   };
+  $("cmp-run").onclick = runCompare;
+  for (const m of ["photo", "render", "flip", "error"]) $(`cmp-${m}`).onclick = () => setCompareMode(m);
   $("file").onchange = (e) => e.target.files[0] && openFile(e.target.files[0]);
   document.addEventListener("dragover", (e) => { e.preventDefault(); document.body.classList.add("dragging"); });
   document.addEventListener("dragleave", (e) => { if (!e.relatedTarget) document.body.classList.remove("dragging"); });

@@ -25,6 +25,8 @@ pub struct Viewer {
     active: ModelKind,
     /// The last capture bundle loaded (compare mode).
     bundle: Option<lamina_core::bundle::Bundle>,
+    /// The last comparison (compare mode), its images fetched by `compareImage`.
+    comparison: Option<crate::compare::Comparison>,
 }
 
 fn err(msg: impl std::fmt::Display) -> JsError {
@@ -111,6 +113,7 @@ pub async fn create_viewer(canvas: HtmlCanvasElement) -> Result<Viewer, JsError>
         layered: None,
         active: ModelKind::Layered,
         bundle: None,
+        comparison: None,
     })
 }
 
@@ -163,7 +166,10 @@ impl Viewer {
                 }
                 self.show(model)?;
             }
-            Upload::Bundle(b) => self.bundle = Some(*b),
+            Upload::Bundle(b) => {
+                self.bundle = Some(*b);
+                self.comparison = None;
+            }
         }
         Ok(line)
     }
@@ -383,6 +389,85 @@ impl Viewer {
             let v = fut.await.map_err(|e| JsValue::from(err(e)))?;
             Ok(js_sys::Uint8Array::from(&v[..]).into())
         })
+    }
+
+    /// The captures of the loaded bundle, as JSON
+    /// `[{"index": k, "camera": id, "light": id, "camera_side": .., "light_side": .., "holdout": b}]`
+    /// (`[]` without a bundle).
+    pub fn captures(&self) -> String {
+        let Some(b) = &self.bundle else {
+            return "[]".into();
+        };
+        let list: Vec<_> = b
+            .manifest
+            .captures
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                serde_json::json!({
+                    "index": k, "camera": c.camera, "light": c.light, "holdout": c.holdout,
+                    "camera_side": b.manifest.camera(&c.camera).map(|x| x.side),
+                    "light_side": b.manifest.light(&c.light).map(|x| x.side),
+                })
+            })
+            .collect();
+        serde_json::Value::Array(list).to_string()
+    }
+
+    /// Compares capture `index` of the loaded bundle with the shown material rendered by
+    /// `lamina-core` at `spp` samples per pixel (at most `max_pixels` pixels: larger
+    /// cameras are rendered at a reduced resolution). Returns JSON `{"rmse", "width",
+    /// "height", "scale", "pixels", "model", "camera", "light", "error_range"}`; the images
+    /// come from `compareImage`.
+    pub fn compare(
+        &mut self,
+        index: usize,
+        spp: u32,
+        max_pixels: usize,
+    ) -> Result<String, JsError> {
+        let b = self
+            .bundle
+            .as_ref()
+            .ok_or_else(|| err("open a .lamina bundle to compare"))?;
+        let m = match self.active {
+            ModelKind::Basic => self.basic.as_ref(),
+            ModelKind::Layered => self.layered.as_ref(),
+        }
+        .ok_or_else(|| err("no material is loaded"))?;
+        let c = crate::compare::compare(b, index, m, spp, max_pixels).map_err(err)?;
+        let cap = b.manifest.captures.get(index);
+        let out = serde_json::json!({
+            "rmse": c.rmse, "width": c.width, "height": c.height, "scale": c.scale,
+            "pixels": c.pixels, "model": model_name(m.model), "camera": cap.map(|x| &x.camera),
+            "light": cap.map(|x| &x.light), "error_range": c.error_range, "spp": spp.max(1),
+        });
+        self.comparison = Some(c);
+        Ok(out.to_string())
+    }
+
+    /// An image of the last comparison as RGBA8 (`width × height × 4`): "photo" or
+    /// "render" (tone-mapped with the viewer's exposure and curve), or "error".
+    #[wasm_bindgen(js_name = compareImage)]
+    pub fn compare_image(&self, which: &str) -> Result<Vec<u8>, JsError> {
+        use crate::compare::{tone_map, Curve};
+        let c = self
+            .comparison
+            .as_ref()
+            .ok_or_else(|| err("no comparison yet"))?;
+        let s = &self.renderer.state;
+        let curve = match s.tone_map {
+            ToneMap::Clamp => Curve::Clamp,
+            ToneMap::Reinhard => Curve::Reinhard,
+            ToneMap::Aces => Curve::Aces,
+        };
+        match which {
+            "photo" => Ok(tone_map(&c.photo, s.exposure_stops, curve)),
+            "render" => Ok(tone_map(&c.render, s.exposure_stops, curve)),
+            "error" => Ok(c.error_rgba.clone()),
+            _ => Err(err(format!(
+                "unknown compare image {which:?} (photo, render or error)"
+            ))),
+        }
     }
 
     pub fn width(&self) -> u32 {

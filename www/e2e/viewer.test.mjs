@@ -137,3 +137,130 @@ for (const tier of ["WebGPU", "WebGL2"]) {
     assert.ok(requests.length > 0);
   });
 }
+
+// Compare mode on a bundle made by `lamina simulate` (scripts/test.sh passes LAMINA_SIM_BUNDLE,
+// its ground truth LAMINA_SIM_TRUTH, and an unrelated material LAMINA_OTHER_MAT).
+const SIM = process.env.LAMINA_SIM_BUNDLE, TRUTH = process.env.LAMINA_SIM_TRUTH, OTHER = process.env.LAMINA_OTHER_MAT;
+const SPP = 4;
+
+// Clicks through the DOM: Playwright's actionability wait ("stable" over two animation
+// frames) can starve while the layered view keeps SwiftShader busy.
+async function press(page, sel) {
+  await page.evaluate((sel) => document.querySelector(sel).click(), sel);
+}
+
+async function upload(page, file) {
+  const n = await page.evaluate(() => window.lamina.loads.length);
+  await page.setInputFiles("#file", file);
+  await page.waitForFunction((n) => window.lamina.loads.length > n || document.getElementById("error").textContent,
+    n, { timeout: 60000 });
+  const e = await page.textContent("#error");
+  assert.equal(e, "", `upload of ${file} failed: ${e}`);
+}
+
+async function runCompare(page, index, spp = SPP) {
+  const runs = await page.evaluate(() => window.lamina.compare.runs);
+  await page.selectOption("#capture", String(index));
+  await page.fill("#cmp-spp", String(spp));
+  await press(page, "#cmp-run");
+  await page.waitForFunction((r) => window.lamina.compare.runs > r || document.getElementById("error").textContent,
+    runs, { timeout: 300000 });
+  assert.equal(await page.textContent("#error"), "");
+  return page.evaluate(() => window.lamina.compare.result);
+}
+
+async function canvasPixels(page) {
+  return page.evaluate(() => {
+    const c = document.getElementById("cmp-canvas");
+    return Array.from(c.getContext("2d").getImageData(0, 0, c.width, c.height).data);
+  });
+}
+
+test("compare mode: simulated bundle, its truth and an unrelated material", { skip: !SIM, timeout: 600000 }, async () => {
+  const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args: [...BASE_FLAGS, ...WEBGPU_FLAGS], headless: true });
+  const requests = [];
+  try {
+    const page = await browser.newPage({ viewport: { width: 1200, height: 900 } });
+    page.on("request", (r) => requests.push(r.url()));
+    await page.goto(base);
+    await page.waitForFunction(() => window.lamina && (window.lamina.ready || window.lamina.failed), null, { timeout: 180000 });
+    assert.equal(await page.evaluate(() => window.lamina.failed), undefined);
+
+    await upload(page, SIM);
+    const caps = JSON.parse(await page.evaluate(() => window.lamina.viewer.captures()));
+    assert.ok(caps.length >= 2, `captures: ${caps.length}`);
+    assert.equal(await page.isVisible("#capture"), true);
+    // A front-lit and a back-lit (transmission) capture seen from the front.
+    const front = caps.find((c) => c.camera_side === "front" && c.light_side === "front");
+    const back = caps.find((c) => c.camera_side === "front" && c.light_side === "back");
+    assert.ok(front && back, "the paper rig has front- and back-lit captures");
+
+    // With the truth only Monte Carlo noise remains (the photo has 16 spp, the render
+    // `spp`, same per-sample variance a per pixel): RMSE² ∝ a·(1/spp + 1/16), so going
+    // from 4 to 16 spp divides RMSE² by (1/4 + 1/16)/(2/16) = 2.5 — a wrong material's
+    // bias would not fall. Stated tolerance: ratio of RMSE² in [0.3, 0.55] (prediction 0.4).
+    await upload(page, TRUTH);
+    const rmse = {};
+    for (const c of [back, front]) {
+      const r16 = await runCompare(page, c.index, 16);
+      const r4 = await runCompare(page, c.index, SPP);
+      const ratio = (r16.rmse / r4.rmse) ** 2;
+      console.log(`compare ${c.camera}/${c.light} with the truth (${r4.model}): relative RMSE ${r4.rmse.toFixed(4)} at ${SPP} spp, ` +
+        `${r16.rmse.toFixed(4)} at 16 spp (RMSE² ratio ${ratio.toFixed(3)}, noise-only prediction 0.4), ` +
+        `${r4.width}×${r4.height}, ${r4.pixels} object pixels, ${Math.round(r4.ms)} ms`);
+      assert.ok(ratio > 0.3 && ratio < 0.55, `${c.camera}/${c.light}: RMSE² ratio ${ratio}`);
+      rmse[c.light_side] = r4.rmse;
+    }
+    // Absolute bound, front-lit at 4 spp: simulate reports ~19 % noise per pixel at 16 spp,
+    // so ~22 % per pixel for photo and render together weighted by brightness... less on
+    // the bright texels that dominate the RMS: measured 0.14 here; bound 0.3.
+    const truth = await runCompare(page, front.index, SPP);
+    assert.equal(truth.spp, SPP);
+    assert.ok(truth.pixels > 200, `object pixels ${truth.pixels}`);
+    assert.match(await page.textContent("#rmse"), new RegExp(`relative RMSE ${truth.rmse.toFixed(4)} `));
+    assert.ok(truth.rmse < 0.3, `truth RMSE ${truth.rmse}`);
+    const cap = front;
+
+    // Photo and render on the canvas: both show the object, and look alike.
+    const photo = await canvasPixels(page);
+    await press(page, "#cmp-render");
+    const render = await canvasPixels(page);
+    assert.equal(photo.length, truth.width * truth.height * 4);
+    const lit = (px) => { let s = 0; for (let k = 0; k < px.length; k += 4) s += px[k] + px[k + 1] + px[k + 2]; return s / (px.length / 4); };
+    assert.ok(lit(photo) > 5 && lit(render) > 5, `photo ${lit(photo)}, render ${lit(render)}`);
+    const d = compare(photo, render, 40);
+    console.log(`compare: tone-mapped photo vs render mean |Δ| ${d.mad.toFixed(2)} / 255, ${(100 * d.within).toFixed(1)}% within 40`);
+    assert.ok(d.within > 0.8, `within ${d.within}`);
+    // Flip alternates between the two.
+    await press(page, "#cmp-flip");
+    const seen = new Set();
+    for (let k = 0; k < 20 && seen.size < 2; k++) {
+      seen.add(await page.evaluate(() => window.lamina.compare.shown));
+      await page.waitForTimeout(200);
+    }
+    assert.deepEqual([...seen].sort(), ["photo", "render"]);
+    await press(page, "#cmp-error");
+    assert.equal(await page.evaluate(() => window.lamina.compare.shown), "error");
+    if (process.env.LAMINA_SHOT_DIR) {
+      await page.screenshot({ path: path.join(process.env.LAMINA_SHOT_DIR, "compare-truth.png"), fullPage: true });
+      for (const m of ["photo", "render", "error"]) {
+        await press(page, `#cmp-${m}`);
+        await page.locator("#compare-box").screenshot({ path: path.join(process.env.LAMINA_SHOT_DIR, `compare-${m}.png`) });
+      }
+    }
+
+    // An unrelated material (a basic-model sheet of paper): clearly larger.
+    await upload(page, OTHER);
+    const other = await runCompare(page, cap.index);
+    console.log(`compare ${cap.camera}/${cap.light} with another material (${other.model}): relative RMSE ${other.rmse.toFixed(4)}`);
+    assert.equal(other.pixels, truth.pixels, "the RMSE is over the bundle's mask");
+    assert.ok(other.rmse > 2 * truth.rmse && other.rmse > 0.5, `other ${other.rmse}, truth ${truth.rmse}`);
+    // Its error is bias, not noise: it does not fall with more samples.
+    const other16 = await runCompare(page, cap.index, 16);
+    assert.ok((other16.rmse / other.rmse) ** 2 > 0.8, `other: ${other.rmse} at ${SPP} spp, ${other16.rmse} at 16`);
+  } finally {
+    await browser.close();
+  }
+  const foreign = requests.filter((u) => !u.startsWith(base) && !u.startsWith("data:") && !u.startsWith("blob:"));
+  assert.deepEqual(foreign, [], "requests left 127.0.0.1");
+});

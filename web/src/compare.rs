@@ -163,7 +163,7 @@ pub fn compare(
         seed: 1,
         ..RenderOptions::default()
     };
-    let scene = Scene::new(material, opts.walk).map_err(|e| format!("material: {e}"))?;
+    let scene = Scene::new(material).map_err(|e| format!("material: {e}"))?;
     let out = scene
         .render_camera(
             &cam_k,

@@ -61,7 +61,7 @@ impl Default for RenderOptions {
 
 enum Shader {
     Basic(BasicModel<f64>),
-    Layered(WalkConfig),
+    Layered,
 }
 
 /// A material ready to render: its surface and its model.
@@ -82,7 +82,7 @@ pub struct CameraImages {
 }
 
 impl<'a> Scene<'a> {
-    pub fn new(material: &'a Material, walk: WalkConfig) -> Result<Self, RenderError> {
+    pub fn new(material: &'a Material) -> Result<Self, RenderError> {
         let surface = Heightfield::from_material(material)?;
         let g = |name: &str| {
             material
@@ -98,7 +98,7 @@ impl<'a> Scene<'a> {
                 g("ior")?,
             )?),
             // Texel values are validated when a material is loaded (`bundle::io`).
-            ModelKind::Layered => Shader::Layered(walk),
+            ModelKind::Layered => Shader::Layered,
         };
         Ok(Self {
             material,
@@ -111,8 +111,16 @@ impl<'a> Scene<'a> {
         &self.surface
     }
 
-    /// `F(wi, wo)` at a hit, directions in world space; one path for the layered model.
-    fn bsdf(&self, hit: &Hit, wi: DVec3, wo: DVec3, rng: &mut Sampler) -> [f64; 3] {
+    /// `F(wi, wo)` at a hit, directions in world space; one path (walked with `walk`)
+    /// for the layered model.
+    fn bsdf(
+        &self,
+        hit: &Hit,
+        wi: DVec3,
+        wo: DVec3,
+        walk: WalkConfig,
+        rng: &mut Sampler,
+    ) -> [f64; 3] {
         let n = hit.normal;
         let (t, b) = V3::new(n.x, n.y, n.z).basis();
         let local = |w: DVec3| {
@@ -126,8 +134,8 @@ impl<'a> Scene<'a> {
                 let texel = BasicTexel::from_params(&self.material.basic_at(i, j));
                 m.eval(&texel, wi_l, wo_l)
             }
-            Shader::Layered(cfg) => {
-                layered::eval_sample_hero(&self.material.layered_at(i, j), wi_l, wo_l, *cfg, rng)
+            Shader::Layered => {
+                layered::eval_sample_hero(&self.material.layered_at(i, j), wi_l, wo_l, walk, rng)
             }
         }
     }
@@ -138,6 +146,7 @@ impl<'a> Scene<'a> {
         hit: &Hit,
         eye: DVec3,
         light: &LightSpec,
+        walk: WalkConfig,
         rng: &mut Sampler,
     ) -> [f64; 3] {
         let x = hit.point;
@@ -153,7 +162,7 @@ impl<'a> Scene<'a> {
             return [0.0; 3];
         }
         let wo = (eye - x).normalize();
-        let f = self.bsdf(hit, wi, wo, rng);
+        let f = self.bsdf(hit, wi, wo, walk, rng);
         let g = emission * hit.normal.dot(wi).abs() / r2;
         [0, 1, 2].map(|c| f[c] * light.intensity[c] * g)
     }
@@ -204,7 +213,7 @@ impl<'a> Scene<'a> {
                         continue;
                     };
                     for (l, light) in lights.iter().enumerate() {
-                        let r = self.radiance(&hit, eye, light, &mut rng);
+                        let r = self.radiance(&hit, eye, light, opts.walk, &mut rng);
                         for c in 0..3 {
                             sum[l][c] += r[c];
                             sum_sq[l][c] += r[c] * r[c];

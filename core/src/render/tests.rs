@@ -84,7 +84,7 @@ fn light_at(p: [f64; 3]) -> LightSpec {
 }
 
 fn render(m: &Material, cam: &CameraSpec, light: &LightSpec, spp: u32) -> CameraImages {
-    let scene = Scene::new(m, RenderOptions::default().walk).expect("scene");
+    let scene = Scene::new(m).expect("scene");
     let opts = RenderOptions {
         spp,
         ..RenderOptions::default()
@@ -176,7 +176,7 @@ fn a_step_casts_its_shadow() {
 #[test]
 fn cancel_stops_a_render() {
     let m = plate(|_, _| 0.0);
-    let scene = Scene::new(&m, RenderOptions::default().walk).expect("scene");
+    let scene = Scene::new(&m).expect("scene");
     let cam = camera_above(300.0, 32, 150.0);
     let light = light_at([0.0, 0.0, 200.0]);
     let r = scene.render_camera(

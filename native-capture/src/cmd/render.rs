@@ -59,7 +59,7 @@ pub fn run(args: Args) -> Result<()> {
             max_bounces: 32,
         },
     };
-    let scene = Scene::new(&material, opts.walk).context("preparing the material")?;
+    let scene = Scene::new(&material).context("preparing the material")?;
     let bar = progress(u64::from(cam.height), "rendering");
     let out = render_with_progress(&scene, cam, &[light], &opts, &bar, 0);
     bar.finish_and_clear();

@@ -112,7 +112,7 @@ pub fn run(args: Args) -> Result<()> {
             max_bounces: 32,
         },
     };
-    let scene = Scene::new(&material, opts.walk).context("preparing the material")?;
+    let scene = Scene::new(&material).context("preparing the material")?;
 
     let start = Instant::now();
     let total_rows: u64 = manifest.cameras.iter().map(|c| u64::from(c.height)).sum();

@@ -15,6 +15,13 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
+pub mod adam;
+pub mod basic;
+pub mod loss;
+pub mod obs;
+#[cfg(test)]
+mod testkit;
+
 /// Why a fit could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum FitError {

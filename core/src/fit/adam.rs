@@ -1,0 +1,68 @@
+//! Adam (Kingma & Ba 2015) over a flat parameter vector: the optimiser of every
+//! gradient-based phase (heights in "large steps" space, layered textures, globals).
+
+use serde::{Deserialize, Serialize};
+
+/// Adam's state for `n` parameters.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Adam {
+    pub learning_rate: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    m: Vec<f64>,
+    v: Vec<f64>,
+    t: u32,
+}
+
+impl Adam {
+    pub fn new(n: usize, learning_rate: f64) -> Self {
+        Self {
+            learning_rate,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-12,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
+    }
+
+    /// One step: `x ← x − lr · m̂ / (√v̂ + ε)`. Non-finite gradient entries are skipped.
+    pub fn step(&mut self, x: &mut [f64], grad: &[f64]) {
+        self.t += 1;
+        let b1t = 1.0 - self.beta1.powi(self.t as i32);
+        let b2t = 1.0 - self.beta2.powi(self.t as i32);
+        for (k, (xk, &g)) in x.iter_mut().zip(grad).enumerate() {
+            if !g.is_finite() {
+                continue;
+            }
+            self.m[k] = self.beta1 * self.m[k] + (1.0 - self.beta1) * g;
+            self.v[k] = self.beta2 * self.v[k] + (1.0 - self.beta2) * g * g;
+            let mh = self.m[k] / b1t;
+            let vh = self.v[k] / b2t;
+            *xk -= self.learning_rate * mh / (vh.sqrt() + self.eps);
+        }
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u32 {
+        self.t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn adam_minimises_a_badly_scaled_quadratic() {
+        let mut x = vec![3.0, -2.0];
+        let mut opt = Adam::new(2, 0.05);
+        for _ in 0..2000 {
+            let g = [2.0 * 100.0 * x[0], 2.0 * 0.01 * (x[1] - 1.0)];
+            opt.step(&mut x, &g);
+        }
+        assert!(x[0].abs() < 0.05 && (x[1] - 1.0).abs() < 0.05, "{x:?}");
+    }
+}

@@ -1,0 +1,165 @@
+//! Photometric losses (paper Sec. 6.2) and the per-observation weights they reduce to.
+//!
+//! Every loss here is a weighted ℓ2 over observations, `Σ w · (pred − obs)²`, with the
+//! weight *held constant in the gradient* (recomputed between steps from the current
+//! prediction — iteratively reweighted least squares):
+//! - [`LossKind::L2`]: `w = 1`. Bright views (specular highlights, straight-through
+//!   transmission) dominate.
+//! - [`LossKind::ToneMapped`]: ℓ2 on tone-mapped values `T(x) = x / (x + s)` (Reinhard,
+//!   `s` the median observed radiance); to first order `(T(pred) − T(obs))² ≈
+//!   T'(pred)² (pred − obs)²`, so `w = T'(pred)² = s² / (pred + s)⁴`.
+//! - [`LossKind::VarianceWeighted`] (the paper's choice): each residual weighted by the
+//!   inverse of the rendered value's Monte Carlo variance. For a Monte Carlo estimate the
+//!   variance is that of the estimator (the layered phase measures it); for the basic
+//!   model, evaluated exactly here, the variance of the paper's path-traced render of it
+//!   is taken as relative, `Var ∝ pred²`, so `w = 1 / (pred² + floor²)` — a relative ℓ2,
+//!   with a floor (`1e-3 s`) that keeps black pixels from dominating.
+//!
+//! Texture regularisers: total variation (the isotropic, smoothed form
+//! `Σ √(|∇x|² + ε²)`) and range losses (quadratic penalties outside physical bounds).
+
+use serde::{Deserialize, Serialize};
+
+/// Which photometric loss a phase minimises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    L2,
+    ToneMapped,
+    VarianceWeighted,
+}
+
+impl LossKind {
+    pub const ALL: [LossKind; 3] = [
+        LossKind::L2,
+        LossKind::ToneMapped,
+        LossKind::VarianceWeighted,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            LossKind::L2 => "l2",
+            LossKind::ToneMapped => "tone_mapped",
+            LossKind::VarianceWeighted => "variance_weighted",
+        }
+    }
+
+    /// The weight of a residual whose prediction is `pred`, with `variance` the
+    /// prediction's Monte Carlo variance where known (`None`: exact), and `scale` the
+    /// median observed radiance.
+    pub fn weight(self, pred: f64, variance: Option<f64>, scale: f64) -> f64 {
+        let s = scale.max(1e-12);
+        match self {
+            LossKind::L2 => 1.0,
+            LossKind::ToneMapped => {
+                let p = pred.max(0.0);
+                s * s / (p + s).powi(4)
+            }
+            LossKind::VarianceWeighted => {
+                let floor = 1e-3 * s;
+                let var = match variance {
+                    Some(v) => v.max(0.0) + (1e-2 * pred).powi(2),
+                    None => pred * pred,
+                };
+                1.0 / (var + floor * floor)
+            }
+        }
+    }
+}
+
+/// The median of the observed radiances (all channels), the loss's brightness scale.
+pub fn median_radiance(values: impl Iterator<Item = f32>) -> f64 {
+    let mut v: Vec<f32> = values.filter(|x| x.is_finite() && *x > 0.0).collect();
+    if v.is_empty() {
+        return 1.0;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b));
+    f64::from(*m)
+}
+
+/// Smoothed total variation of a texture channel over the texels in `active`, and its
+/// gradient added into `grad` with weight `lambda` (forward differences between active
+/// neighbours).
+pub fn total_variation(
+    values: &[f64],
+    width: usize,
+    height: usize,
+    active: &[bool],
+    lambda: f64,
+    eps: f64,
+    grad: &mut [f64],
+) -> f64 {
+    let mut tv = 0.0;
+    for j in 0..height {
+        for i in 0..width {
+            let k = j * width + i;
+            if !active[k] {
+                continue;
+            }
+            let dx = (i + 1 < width && active[k + 1]).then(|| values[k + 1] - values[k]);
+            let dy = (j + 1 < height && active[k + width]).then(|| values[k + width] - values[k]);
+            let (gx, gy) = (dx.unwrap_or(0.0), dy.unwrap_or(0.0));
+            let m = (gx * gx + gy * gy + eps * eps).sqrt();
+            tv += m - eps;
+            let s = lambda / m;
+            if let Some(d) = dx {
+                grad[k + 1] += s * d;
+                grad[k] -= s * d;
+            }
+            if let Some(d) = dy {
+                grad[k + width] += s * d;
+                grad[k] -= s * d;
+            }
+        }
+    }
+    lambda * tv
+}
+
+/// Quadratic penalty `λ·(lo − x)²` below `lo` and `λ·(x − hi)²` above `hi`, and its
+/// derivative.
+pub fn range_penalty(x: f64, lo: f64, hi: f64, lambda: f64) -> (f64, f64) {
+    if x < lo {
+        (lambda * (lo - x).powi(2), -2.0 * lambda * (lo - x))
+    } else if x > hi {
+        (lambda * (x - hi).powi(2), 2.0 * lambda * (x - hi))
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn total_variation_gradient_matches_finite_differences() {
+        let (w, h) = (5, 4);
+        let vals: Vec<f64> = (0..w * h).map(|k| ((k * 37 % 11) as f64) * 0.1).collect();
+        let mut active = vec![true; w * h];
+        active[7] = false;
+        let mut g = vec![0.0; w * h];
+        let f0 = total_variation(&vals, w, h, &active, 0.3, 0.01, &mut g);
+        for k in [0, 3, 8, 12, 19] {
+            let e = 1e-6;
+            let mut v = vals.clone();
+            v[k] += e;
+            let mut tmp = vec![0.0; w * h];
+            let f1 = total_variation(&v, w, h, &active, 0.3, 0.01, &mut tmp);
+            let fd = (f1 - f0) / e;
+            assert!((fd - g[k]).abs() < 1e-4, "texel {k}: {fd} vs {}", g[k]);
+        }
+    }
+
+    #[test]
+    fn weights_follow_their_definitions() {
+        assert_eq!(LossKind::L2.weight(5.0, None, 1.0), 1.0);
+        // Relative: doubling the prediction quarters the weight (far above the floor).
+        let a = LossKind::VarianceWeighted.weight(1.0, None, 1.0);
+        let b = LossKind::VarianceWeighted.weight(2.0, None, 1.0);
+        assert!((a / b - 4.0).abs() < 1e-3);
+        // Tone mapping: d/dx x/(x+s) at x = s is 1/(4s).
+        let t = LossKind::ToneMapped.weight(2.0, None, 2.0);
+        assert!((t - (1.0f64 / 8.0).powi(2)).abs() < 1e-12);
+    }
+}

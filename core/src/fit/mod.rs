@@ -17,6 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 pub mod adam;
 pub mod basic;
+pub mod colormap;
 pub mod loss;
 pub mod obs;
 #[cfg(test)]

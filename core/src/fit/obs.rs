@@ -113,11 +113,23 @@ pub fn texel_frame(
     i: usize,
     j: usize,
 ) -> (DVec3, DVec3) {
-    let (w, h) = (height_mm.width, height_mm.height);
+    texel_frame_with(plane, height_mm.width, height_mm.height, i, j, |i, j| {
+        f64::from(height_mm.get(i, j))
+    })
+}
+
+/// [`texel_frame`] for heights given by `at(i, j)` on a `w × h` grid.
+pub fn texel_frame_with(
+    plane: &ObjectPlane,
+    w: usize,
+    h: usize,
+    i: usize,
+    j: usize,
+    at: impl Fn(usize, usize) -> f64,
+) -> (DVec3, DVec3) {
     let [x, y] = plane.texel_center_mm(i, j, w, h);
     let dx_mm = (plane.max[0] - plane.min[0]) / w as f64;
     let dy_mm = (plane.max[1] - plane.min[1]) / h as f64;
-    let at = |i: usize, j: usize| f64::from(height_mm.get(i, j));
     let (il, ir) = (i.saturating_sub(1), (i + 1).min(w - 1));
     let (ju, jd) = (j.saturating_sub(1), (j + 1).min(h - 1));
     // Rows run toward −y.
@@ -197,6 +209,31 @@ pub fn mask_interior(mask: &GrayImage, p: DVec2, margin: usize) -> bool {
         }
     }
     true
+}
+
+/// The observation of surface point `x` (normal `n`) seen along `wo` (world, toward the
+/// camera) at pixel `px` of `image`, lit by `light` — no visibility test (the caller has
+/// made it). `None` where the light does not reach the side it faces or `px` is outside
+/// the image.
+pub fn observe_at(
+    capture: u32,
+    light: &LightSpec,
+    image: &RgbImage,
+    x: DVec3,
+    n: DVec3,
+    wo: DVec3,
+    px: DVec2,
+) -> Option<Obs> {
+    let (e, wi) = irradiance(light, x, n)?;
+    let radiance = sample_bilinear(image, px)?;
+    let (wi_l, wo_l) = (to_local(n, wi), to_local(n, wo));
+    Some(Obs {
+        capture,
+        wi: [wi_l.x as f32, wi_l.y as f32, wi_l.z as f32],
+        wo: [wo_l.x as f32, wo_l.y as f32, wo_l.z as f32],
+        irradiance: e.map(|v| v as f32),
+        radiance,
+    })
 }
 
 /// Gather the observations of every texel set in `mask` (texture space, the height map's
@@ -304,23 +341,12 @@ pub fn gather(
                 let Some((wo, px)) = seen[v.camera] else {
                     continue;
                 };
-                let Some((e, wi)) = irradiance(v.light, x, n) else {
-                    continue;
-                };
                 if !surface.visible(x, n, DVec3::from_array(v.light.position)) {
                     continue;
                 }
-                let Some(radiance) = sample_bilinear(v.image, px) else {
-                    continue;
-                };
-                let (wi_l, wo_l) = (to_local(n, wi), to_local(n, wo));
-                list.push(Obs {
-                    capture: v.capture,
-                    wi: [wi_l.x as f32, wi_l.y as f32, wi_l.z as f32],
-                    wo: [wo_l.x as f32, wo_l.y as f32, wo_l.z as f32],
-                    irradiance: e.map(|v| v as f32),
-                    radiance,
-                });
+                if let Some(o) = observe_at(v.capture, v.light, v.image, x, n, wo, px) {
+                    list.push(o);
+                }
             }
             if !list.is_empty() {
                 out.push(((j * w + i) as u32, list));

@@ -13,6 +13,11 @@
 //! Everything here is platform-free (it runs in the browser's workers too); long work
 //! reports through a [`Monitor`] and stops when it says so.
 
+pub mod geometry;
+pub mod metrics;
+pub mod pictures;
+pub mod sparse;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Why a fit could not run.

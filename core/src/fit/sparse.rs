@@ -125,12 +125,18 @@ fn check_symmetric(merged: &[(usize, usize, f64)]) -> Result<(), FitError> {
     if lower.len() != upper.len() {
         // Find a witness for the message.
         for &(r, c, _) in &upper {
-            if lower.binary_search_by_key(&(r, c), |&(a, b, _)| (a, b)).is_err() {
+            if lower
+                .binary_search_by_key(&(r, c), |&(a, b, _)| (a, b))
+                .is_err()
+            {
                 return Err(asym(r, c));
             }
         }
         for &(r, c, _) in &lower {
-            if upper.binary_search_by_key(&(r, c), |&(a, b, _)| (a, b)).is_err() {
+            if upper
+                .binary_search_by_key(&(r, c), |&(a, b, _)| (a, b))
+                .is_err()
+            {
                 return Err(asym(r, c));
             }
         }

@@ -29,6 +29,8 @@ enum Command {
     Bench(cmd::bench::Args),
     /// Render a synthetic capture of a known material with a rig into a bundle (cli.md).
     Simulate(cmd::simulate::Args),
+    /// Fit a material to a bundle: geometry, basic model, albedo mapping, layered model (cli.md).
+    Fit(cmd::fit::Args),
     /// Render what a bundle's camera sees under one light with a material (cli.md).
     Render(cmd::render::Args),
     /// Check a bundle or material against bundle.md, printing every problem (cli.md).
@@ -49,6 +51,7 @@ fn main() -> ExitCode {
         Command::Bsdf(a) => cmd::bsdf::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Fit(a) => cmd::fit::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::Validate(a) => cmd::validate::run(a),
         Command::Capture(a) => cmd::capture::run(a),

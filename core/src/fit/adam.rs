@@ -10,6 +10,11 @@ pub struct Adam {
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
+    /// "Uniform" Adam (Nicolet et al. 2021, Sec. 5): every coordinate is divided by the
+    /// *largest* second-moment estimate instead of its own, so the step keeps the direction
+    /// of the (preconditioned) gradient — per-coordinate scaling would undo a "large
+    /// steps" reparametrisation by boosting the components it damps.
+    pub uniform: bool,
     m: Vec<f64>,
     v: Vec<f64>,
     t: u32,
@@ -22,6 +27,7 @@ impl Adam {
             beta1: 0.9,
             beta2: 0.999,
             eps: 1e-12,
+            uniform: false,
             m: vec![0.0; n],
             v: vec![0.0; n],
             t: 0,
@@ -33,14 +39,21 @@ impl Adam {
         self.t += 1;
         let b1t = 1.0 - self.beta1.powi(self.t as i32);
         let b2t = 1.0 - self.beta2.powi(self.t as i32);
-        for (k, (xk, &g)) in x.iter_mut().zip(grad).enumerate() {
+        for (k, &g) in grad.iter().enumerate().take(x.len()) {
             if !g.is_finite() {
                 continue;
             }
             self.m[k] = self.beta1 * self.m[k] + (1.0 - self.beta1) * g;
             self.v[k] = self.beta2 * self.v[k] + (1.0 - self.beta2) * g * g;
+        }
+        let v_max = if self.uniform {
+            self.v.iter().cloned().fold(0.0, f64::max)
+        } else {
+            0.0
+        };
+        for (k, xk) in x.iter_mut().enumerate().take(grad.len()) {
             let mh = self.m[k] / b1t;
-            let vh = self.v[k] / b2t;
+            let vh = if self.uniform { v_max } else { self.v[k] } / b2t;
             *xk -= self.learning_rate * mh / (vh.sqrt() + self.eps);
         }
     }

@@ -25,6 +25,8 @@ pub mod basic;
 pub mod colormap;
 pub mod loss;
 pub mod obs;
+pub mod pipeline;
+pub mod refine;
 #[cfg(test)]
 mod testkit;
 

@@ -1,0 +1,298 @@
+//! The fitting pipeline's phases as whole steps (paper Sec. 6): what `lamina fit` runs
+//! natively — with files, checkpoints and progress bars around it — and what the browser's
+//! workers will run: geometry (initial height from mask edges, then photometric
+//! refinement), the basic model, and validation on held-out captures with the image-space
+//! renderer as the judge.
+
+use super::basic::{fit_basic, BasicFit, BasicFitOptions, BasicGlobals};
+use super::geometry::init::{initial_geometry, InitOptions, InitialGeometry};
+use super::obs::{gather, GatherOptions, Observations};
+use super::refine::{refine_height, RefineOptions};
+use super::{check_cancel, FitError, Monitor};
+use crate::bundle::{Bundle, ObjectPlane};
+use crate::image::{FloatImage, GrayImage, RgbImage};
+use crate::material::{Material, ModelKind};
+use crate::render::{RenderError, RenderOptions, Scene};
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize};
+
+/// Captures a fit may use: all but the held-out ones.
+pub fn training_captures(bundle: &Bundle) -> Vec<usize> {
+    (0..bundle.manifest.captures.len())
+        .filter(|&k| !bundle.manifest.captures[k].holdout)
+        .collect()
+}
+
+/// Texture size for `resolution` texels along y of `plane`, square texels.
+pub fn texture_size(plane: &ObjectPlane, resolution: usize) -> (usize, usize) {
+    let ex = plane.max[0] - plane.min[0];
+    let ey = plane.max[1] - plane.min[1];
+    let w = ((resolution as f64) * ex / ey).round().max(1.0) as usize;
+    (w, resolution.max(1))
+}
+
+/// What the geometry phase found.
+#[derive(Clone, Debug)]
+pub struct GeometryResult {
+    pub initial: InitialGeometry,
+    pub height_mm: FloatImage,
+    pub mask: GrayImage,
+    /// The coarse basic globals the refinement used (fitted on the initial shape).
+    pub globals: BasicGlobals,
+    pub losses: Vec<f64>,
+}
+
+/// Settings of the geometry phase.
+#[derive(Clone, Debug, Default)]
+pub struct GeometryOptions {
+    pub init: InitOptions,
+    pub refine: RefineOptions,
+    /// Adam steps of the coarse globals fit before the refinement.
+    pub coarse_basic_iterations: usize,
+}
+
+/// Geometry (Sec. 6.1): edges and epipolar search → Laplace initial height and consensus
+/// mask → coarse basic globals on that shape → photometric refinement.
+pub fn geometry_phase(
+    bundle: &Bundle,
+    resolution: usize,
+    opts: &GeometryOptions,
+    monitor: &dyn Monitor,
+) -> Result<GeometryResult, FitError> {
+    let (w, h) = texture_size(&bundle.manifest.object_plane, resolution);
+    let initial = initial_geometry(&bundle.manifest, &bundle.masks, w, h, &opts.init, monitor)?;
+    check_cancel(monitor)?;
+    let train = training_captures(bundle);
+    if train.is_empty() {
+        return Err(FitError::Invalid(
+            "every capture is held out: nothing to fit".into(),
+        ));
+    }
+    let obs = gather(
+        bundle,
+        &initial.height_mm,
+        &initial.mask,
+        &train,
+        &GatherOptions::default(),
+        monitor,
+    )?;
+    let coarse = fit_basic(
+        &obs,
+        BasicGlobals::default(),
+        &BasicFitOptions {
+            iterations: opts.coarse_basic_iterations.max(1),
+            ..Default::default()
+        },
+        monitor,
+    )?;
+    let refine = RefineOptions {
+        globals: coarse.globals,
+        ..opts.refine.clone()
+    };
+    let r = refine_height(
+        bundle,
+        &train,
+        &initial.height_mm,
+        &initial.mask,
+        &refine,
+        monitor,
+    )?;
+    Ok(GeometryResult {
+        mask: initial.mask.clone(),
+        initial,
+        height_mm: r.height_mm,
+        globals: coarse.globals,
+        losses: r.losses,
+    })
+}
+
+/// Per-texel values over a `w × h` grid from the observed texels' values; every other
+/// texel takes the value of the nearest observed one (breadth-first over the grid), so
+/// textures are defined everywhere (the viewer samples them bilinearly across the mask's
+/// edge).
+pub fn fill_texture(
+    w: usize,
+    h: usize,
+    texels: &[u32],
+    values: &[[f64; 3]],
+    known: &[bool],
+) -> RgbImage {
+    let mut img = RgbImage::new(w, h);
+    let mut set = vec![false; w * h];
+    let mut queue = std::collections::VecDeque::new();
+    for ((&t, v), &k) in texels.iter().zip(values).zip(known) {
+        if k {
+            let t = t as usize;
+            img.data[t] = v.map(|x| x as f32);
+            set[t] = true;
+            queue.push_back(t);
+        }
+    }
+    while let Some(t) = queue.pop_front() {
+        let (i, j) = (t % w, t / w);
+        let mut visit = |n: usize| {
+            if !set[n] {
+                set[n] = true;
+                img.data[n] = img.data[t];
+                queue.push_back(n);
+            }
+        };
+        if i > 0 {
+            visit(t - 1);
+        }
+        if i + 1 < w {
+            visit(t + 1);
+        }
+        if j > 0 {
+            visit(t - w);
+        }
+        if j + 1 < h {
+            visit(t + w);
+        }
+    }
+    img
+}
+
+/// The basic-model material of a fit on a shape.
+pub fn basic_material(
+    plane: ObjectPlane,
+    height_mm: &FloatImage,
+    mask: &GrayImage,
+    obs: &Observations,
+    fit: &BasicFit,
+) -> Material {
+    let (w, h) = (height_mm.width, height_mm.height);
+    let mut textures = BTreeMap::new();
+    for (l, name) in ModelKind::Basic.texture_names().iter().enumerate() {
+        let values: Vec<[f64; 3]> = fit.albedos.iter().map(|a| a[l]).collect();
+        let known: Vec<bool> = fit.observed.iter().map(|o| o[l]).collect();
+        textures.insert(
+            (*name).to_string(),
+            fill_texture(w, h, &obs.texels, &values, &known),
+        );
+    }
+    let g = fit.globals;
+    Material {
+        model: ModelKind::Basic,
+        object_plane: plane,
+        width: w,
+        height: h,
+        globals: BTreeMap::from([
+            ("roughness_front".to_string(), g.roughness_front),
+            ("roughness_back".to_string(), g.roughness_back),
+            ("ior".to_string(), g.ior),
+        ]),
+        textures,
+        height_mm: height_mm.clone(),
+        mask: mask.clone(),
+        fit: serde_json::Value::Null,
+        extra: Default::default(),
+    }
+}
+
+/// The basic phase on a fixed shape: observations of the training captures, then the fit.
+pub fn basic_phase(
+    bundle: &Bundle,
+    height_mm: &FloatImage,
+    mask: &GrayImage,
+    start: BasicGlobals,
+    opts: &BasicFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<(Material, BasicFit, Observations), FitError> {
+    let train = training_captures(bundle);
+    let obs = gather(
+        bundle,
+        height_mm,
+        mask,
+        &train,
+        &GatherOptions::default(),
+        monitor,
+    )?;
+    let fit = fit_basic(&obs, start, opts, monitor)?;
+    let m = basic_material(bundle.manifest.object_plane, height_mm, mask, &obs, &fit);
+    Ok((m, fit, obs))
+}
+
+/// A held-out capture rendered with the fitted material and compared with its photo.
+#[derive(Clone, Debug)]
+pub struct HoldoutError {
+    pub capture: usize,
+    pub camera: String,
+    pub light: String,
+    /// `√(Σ (render − photo)² / Σ photo²)` over the pixels inside the camera's mask.
+    pub relative_rmse: f64,
+    /// Per pixel `|render − photo|` (mean over channels) relative to the mean photo
+    /// value inside the mask; 0 outside it.
+    pub error_map: FloatImage,
+    pub render: RgbImage,
+}
+
+/// Render every held-out capture of `bundle` with `material` (image space, `model.md`'s
+/// measurement model: the same renderer as `lamina render`) and compare.
+pub fn holdout_errors(
+    bundle: &Bundle,
+    material: &Material,
+    opts: &RenderOptions,
+    cancel: &AtomicBool,
+) -> Result<Vec<HoldoutError>, RenderError> {
+    let scene = Scene::new(material)?;
+    let m = &bundle.manifest;
+    let mut out = Vec::new();
+    for cam in &m.cameras {
+        let caps: Vec<usize> = (0..m.captures.len())
+            .filter(|&k| m.captures[k].holdout && m.captures[k].camera == cam.id)
+            .collect();
+        if caps.is_empty() {
+            continue;
+        }
+        let lights: Vec<_> = caps
+            .iter()
+            .map(|&k| {
+                m.light(&m.captures[k].light).ok_or_else(|| {
+                    RenderError::Material(format!("unknown light `{}`", m.captures[k].light))
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        let r = scene.render_camera(cam, &lights, opts, &AtomicUsize::new(0), cancel)?;
+        let cmask = bundle.masks.get(&cam.id);
+        for (n, &k) in caps.iter().enumerate() {
+            let photo = &bundle.images[k];
+            let render = &r.images[n];
+            let inside =
+                |p: usize| cmask.is_none_or(|mk| mk.data.get(p).is_some_and(|&v| v >= 128));
+            let (mut num, mut den, mut sum, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+            for p in 0..photo.data.len() {
+                if !inside(p) {
+                    continue;
+                }
+                for c in 0..3 {
+                    let (a, b) = (f64::from(render.data[p][c]), f64::from(photo.data[p][c]));
+                    num += (a - b) * (a - b);
+                    den += b * b;
+                    sum += b;
+                    cnt += 1.0;
+                }
+            }
+            let mean = (sum / cnt.max(1.0)).max(1e-30);
+            let mut map = FloatImage::new(photo.width, photo.height);
+            for p in 0..photo.data.len() {
+                if inside(p) {
+                    let d: f64 = (0..3)
+                        .map(|c| (f64::from(render.data[p][c]) - f64::from(photo.data[p][c])).abs())
+                        .sum::<f64>()
+                        / 3.0;
+                    map.data[p] = (d / mean) as f32;
+                }
+            }
+            out.push(HoldoutError {
+                capture: k,
+                camera: cam.id.clone(),
+                light: m.captures[k].light.clone(),
+                relative_rmse: (num / den.max(1e-300)).sqrt(),
+                error_map: map,
+                render: render.clone(),
+            });
+        }
+    }
+    Ok(out)
+}

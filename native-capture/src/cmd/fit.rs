@@ -1,0 +1,584 @@
+//! `lamina fit BUNDLE --out MATERIAL` (cli.md): the paper's pipeline on a bundle —
+//! geometry (Sec. 6.1), the basic model (Sec. 6), albedo mapping and the layered model
+//! (Sec. 5.5, 6) — then validation on the held-out captures (Sec. 7, Fig. 10).
+//!
+//! Each phase's result is checkpointed in `<MATERIAL>.checkpoint/` as it completes; a
+//! rerun with the same bundle and settings resumes after the last completed phase
+//! (`--restart` starts over). Pictures (height maps, edge points, loss curves, held-out
+//! error maps) go to `<MATERIAL>.report/`.
+
+use super::common::progress;
+use anyhow::{bail, Context, Result};
+use indicatif::ProgressBar;
+use lamina_core::bundle::io::{self, native::write_file_atomic};
+use lamina_core::bundle::Bundle;
+use lamina_core::fit::basic::{BasicFitOptions, BasicGlobals};
+use lamina_core::fit::colormap;
+use lamina_core::fit::loss::LossKind;
+use lamina_core::fit::pipeline::{self, GeometryOptions};
+use lamina_core::fit::{metrics, FitError, Monitor};
+use lamina_core::image::{FloatImage, GrayImage};
+use lamina_core::imageio;
+use lamina_core::layered::{Estimator, WalkConfig};
+use lamina_core::material::{Material, ModelKind};
+use lamina_core::render::RenderOptions;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The capture bundle: a folder or a `.lamina` zip.
+    pub bundle: PathBuf,
+    /// Output material: a folder, or a `.laminamat` zip.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// `basic` stops after the basic model; `layered` runs the whole pipeline.
+    #[arg(long, value_enum, default_value_t = FitModel::Layered)]
+    pub model: FitModel,
+    /// Texels along y of the fitted textures.
+    #[arg(long, default_value_t = 256)]
+    pub resolution: usize,
+    /// Iterations per phase, e.g. `geometry=90,basic=40,layered=200` (any subset);
+    /// `geometry` scales the refinement's stages.
+    #[arg(long, value_delimiter = ',')]
+    pub iterations: Vec<String>,
+    /// Photometric loss of the material phases.
+    #[arg(long, value_enum, default_value_t = Loss::VarianceWeighted)]
+    pub loss: Loss,
+    /// Samples per pixel of the held-out renders.
+    #[arg(long, default_value_t = 16)]
+    pub holdout_spp: u32,
+    /// Ground-truth material (e.g. from `lamina simulate --truth`): errors against it
+    /// are reported and recorded.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Ignore an existing checkpoint and start over.
+    #[arg(long)]
+    pub restart: bool,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FitModel {
+    Basic,
+    Layered,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum Loss {
+    L2,
+    ToneMapped,
+    VarianceWeighted,
+}
+
+impl From<Loss> for LossKind {
+    fn from(l: Loss) -> Self {
+        match l {
+            Loss::L2 => LossKind::L2,
+            Loss::ToneMapped => LossKind::ToneMapped,
+            Loss::VarianceWeighted => LossKind::VarianceWeighted,
+        }
+    }
+}
+
+/// Iteration counts per phase.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+struct Iterations {
+    geometry: usize,
+    basic: usize,
+    layered: usize,
+}
+
+fn parse_iterations(list: &[String]) -> Result<Iterations> {
+    let mut it = Iterations {
+        geometry: 90,
+        basic: 40,
+        layered: 200,
+    };
+    for item in list {
+        let (k, v) = item
+            .split_once('=')
+            .with_context(|| format!("--iterations {item:?}: expected PHASE=N"))?;
+        let n: usize = v
+            .parse()
+            .with_context(|| format!("--iterations {item:?}: {v:?} is not a count"))?;
+        match k {
+            "geometry" => it.geometry = n,
+            "basic" => it.basic = n,
+            "layered" => it.layered = n,
+            _ => bail!("--iterations {item:?}: phases are geometry, basic, layered"),
+        }
+    }
+    Ok(it)
+}
+
+/// The checkpoint's record: what was fitted, with what, and how far it got.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Checkpoint {
+    /// Identifies the bundle and settings; a mismatch starts over.
+    key: String,
+    phases: Vec<serde_json::Value>,
+    geometry_done: bool,
+    basic_done: bool,
+    #[serde(default)]
+    coarse_globals: Option<BasicGlobals>,
+}
+
+/// The progress bar as a fitting monitor; Ctrl-C cancels.
+struct BarMonitor {
+    bar: Mutex<Option<(String, ProgressBar)>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Monitor for BarMonitor {
+    fn progress(&self, phase: &str, done: u64, total: u64, loss: Option<f64>) {
+        let Ok(mut slot) = self.bar.lock() else {
+            return;
+        };
+        if slot.as_ref().is_none_or(|(p, _)| p != phase) {
+            if let Some((_, b)) = slot.take() {
+                b.finish_and_clear();
+            }
+            *slot = Some((phase.to_string(), progress(total, phase)));
+        }
+        if let Some((_, b)) = slot.as_ref() {
+            b.set_length(total.max(1));
+            b.set_position(done);
+            if let Some(l) = loss {
+                b.set_message(format!("{phase} loss {l:.3e}"));
+            }
+        }
+    }
+    fn cancelled(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+}
+
+impl BarMonitor {
+    fn clear(&self) {
+        if let Ok(mut slot) = self.bar.lock() {
+            if let Some((_, b)) = slot.take() {
+                b.finish_and_clear();
+            }
+        }
+    }
+}
+
+fn fingerprint(bundle: &Bundle, args: &Args, it: &Iterations) -> Result<String> {
+    // FNV-1a over the manifest, the images' bytes and the settings.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    eat(&serde_json::to_vec(&bundle.manifest)?);
+    for img in &bundle.images {
+        for p in img.data.iter().step_by(97) {
+            for c in p {
+                eat(&c.to_le_bytes());
+            }
+        }
+    }
+    eat(format!(
+        "{:?}|{}|{:?}|{:?}|{}",
+        args.model, args.resolution, it, args.loss, args.seed
+    )
+    .as_bytes());
+    Ok(format!("{h:016x}"))
+}
+
+fn fit_err(e: FitError) -> anyhow::Error {
+    match e {
+        FitError::Cancelled => anyhow::anyhow!(
+            "cancelled (the checkpoint keeps the phases already finished; rerun to resume)"
+        ),
+        e => anyhow::Error::new(e),
+    }
+}
+
+fn sibling(out: &Path, suffix: &str) -> PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
+fn write_png(path: &Path, (w, h, rgb): (usize, usize, Vec<u8>)) -> Result<()> {
+    let bytes = imageio::encode_png_rgb8(w, h, &rgb)?;
+    write_file_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn height_range(a: &FloatImage, mask: &GrayImage) -> (f64, f64) {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for (v, m) in a.data.iter().zip(&mask.data) {
+        if *m >= 128 {
+            lo = lo.min(f64::from(*v));
+            hi = hi.max(f64::from(*v));
+        }
+    }
+    if lo > hi {
+        (0.0, 1.0)
+    } else {
+        (lo, hi.max(lo + 1e-3))
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let it = parse_iterations(&args.iterations)?;
+    if !(8..=4096).contains(&args.resolution) {
+        bail!("--resolution {}: must be 8..4096 texels", args.resolution);
+    }
+    let bundle = io::read_bundle_path(&args.bundle)
+        .with_context(|| format!("bundle {}", args.bundle.display()))?;
+    let truth = match &args.truth {
+        Some(p) => {
+            Some(io::read_material_path(p).with_context(|| format!("truth {}", p.display()))?)
+        }
+        None => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second handler (capture's) is never installed in the same process.
+        let _ = ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed));
+    }
+    let monitor = BarMonitor {
+        bar: Mutex::new(None),
+        stop: stop.clone(),
+    };
+    let ck_dir = sibling(&args.out, ".checkpoint");
+    let report = sibling(&args.out, ".report");
+    std::fs::create_dir_all(&report).with_context(|| format!("creating {}", report.display()))?;
+    let key = fingerprint(&bundle, &args, &it)?;
+    let ck_file = ck_dir.join("checkpoint.json");
+    let mut ck = match std::fs::read(&ck_file) {
+        Ok(bytes) if !args.restart => match serde_json::from_slice::<Checkpoint>(&bytes) {
+            Ok(c) if c.key == key => {
+                eprintln!("resuming from {}", ck_dir.display());
+                c
+            }
+            _ => Checkpoint {
+                key: key.clone(),
+                phases: vec![],
+                geometry_done: false,
+                basic_done: false,
+                coarse_globals: None,
+            },
+        },
+        _ => Checkpoint {
+            key: key.clone(),
+            phases: vec![],
+            geometry_done: false,
+            basic_done: false,
+            coarse_globals: None,
+        },
+    };
+    std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
+    let save_ck = |ck: &Checkpoint| -> Result<()> {
+        write_file_atomic(&ck_file, &serde_json::to_vec_pretty(ck)?)?;
+        Ok(())
+    };
+    let start_all = Instant::now();
+
+    // Phase 1: geometry.
+    let (height_mm, mask) = if ck.geometry_done {
+        let h = imageio::decode_exr_gray(&std::fs::read(ck_dir.join("height.exr"))?)?;
+        let m = imageio::decode_png_gray8(&std::fs::read(ck_dir.join("mask.png"))?)?;
+        (h, m)
+    } else {
+        let t0 = Instant::now();
+        let mut gopts = GeometryOptions {
+            coarse_basic_iterations: 15,
+            ..Default::default()
+        };
+        let scale = it.geometry as f64 / 90.0;
+        for s in &mut gopts.refine.stages {
+            s.iterations = ((s.iterations as f64) * scale).round() as usize;
+        }
+        let g = pipeline::geometry_phase(&bundle, args.resolution, &gopts, &monitor)
+            .map_err(fit_err)?;
+        monitor.clear();
+        let secs = t0.elapsed().as_secs_f64();
+        let range = height_range(&g.height_mm, &g.mask);
+        write_png(
+            &report.join("height_initial.png"),
+            colormap::false_colour(&g.initial.height_mm, Some(&g.mask), range.0, range.1),
+        )?;
+        write_png(
+            &report.join("height_refined.png"),
+            colormap::false_colour(&g.height_mm, Some(&g.mask), range.0, range.1),
+        )?;
+        let plane = bundle.manifest.object_plane;
+        write_png(
+            &report.join("edge_points.png"),
+            colormap::points_picture(
+                &g.initial.edge_points_mm,
+                &plane,
+                g.height_mm.width,
+                g.height_mm.height,
+                range.0,
+                range.1,
+            ),
+        )?;
+        let mut rec = json!({
+            "phase": "geometry", "seconds": secs, "losses": g.losses,
+            "iterations": g.losses.len(), "edge_points": g.initial.edge_points_mm.len(),
+            "coarse_globals": g.globals,
+        });
+        if let Some(t) = &truth {
+            if (t.width, t.height) == (g.height_mm.width, g.height_mm.height) {
+                let e = |h: &FloatImage| {
+                    json!({
+                        "hausdorff_mm": metrics::hausdorff_mm(h, &t.height_mm, &t.mask, &plane),
+                        "rmse_mm": metrics::height_rmse_mm(h, &t.height_mm, &t.mask),
+                    })
+                };
+                rec["truth"] = json!({
+                    "initial": e(&g.initial.height_mm),
+                    "refined": e(&g.height_mm),
+                    "mask_iou": metrics::iou(&g.mask, &t.mask),
+                });
+            } else {
+                eprintln!(
+                    "note: truth is {}×{} texels, the fit {}×{}: geometry errors not computed",
+                    t.width, t.height, g.height_mm.width, g.height_mm.height
+                );
+            }
+        }
+        eprintln!(
+            "geometry: {:.1} s, loss {:.4} → {:.4}{}",
+            secs,
+            g.losses.first().copied().unwrap_or(0.0),
+            g.losses.last().copied().unwrap_or(0.0),
+            rec.get("truth")
+                .map(|t| format!("; vs truth {t}"))
+                .unwrap_or_default()
+        );
+        write_file_atomic(
+            &ck_dir.join("height.exr"),
+            &imageio::encode_exr_gray(&g.height_mm)?,
+        )?;
+        write_file_atomic(
+            &ck_dir.join("mask.png"),
+            &imageio::encode_png_gray8(&g.mask)?,
+        )?;
+        ck.phases.push(rec);
+        ck.geometry_done = true;
+        ck.coarse_globals = Some(g.globals);
+        save_ck(&ck)?;
+        (g.height_mm, g.mask)
+    };
+
+    // Phase 2: the basic model.
+    let basic_path = ck_dir.join("basic.laminamat");
+    let basic: Material = if ck.basic_done {
+        io::read_material_path(&basic_path)?
+    } else {
+        let t0 = Instant::now();
+        let opts = BasicFitOptions {
+            iterations: it.basic,
+            loss: args.loss.into(),
+            ..Default::default()
+        };
+        let start = ck.coarse_globals.unwrap_or_default();
+        let (m, fit, _obs) =
+            pipeline::basic_phase(&bundle, &height_mm, &mask, start, &opts, &monitor)
+                .map_err(fit_err)?;
+        monitor.clear();
+        let secs = t0.elapsed().as_secs_f64();
+        eprintln!(
+            "basic: {:.1} s, loss {:.4} → {:.4}, globals {:?}",
+            secs,
+            fit.losses[0],
+            fit.losses.last().copied().unwrap_or(0.0),
+            fit.globals
+        );
+        let mut rec = json!({"phase": "basic", "seconds": secs, "losses": fit.losses, "iterations": it.basic, "globals": fit.globals});
+        if let Some(t) = &truth {
+            if t.model == ModelKind::Basic {
+                rec["truth"] = texture_errors(&m, t);
+            }
+        }
+        io::write_material_path(&m, &basic_path)?;
+        ck.phases.push(rec);
+        ck.basic_done = true;
+        save_ck(&ck)?;
+        m
+    };
+
+    // Phase 3: albedo mapping and the layered model.
+    let mut material = match args.model {
+        FitModel::Basic => basic,
+        FitModel::Layered => {
+            bail!("the layered phase is not available in this build yet; use --model basic")
+        }
+    };
+
+    // Validation on the held-out captures.
+    let t0 = Instant::now();
+    let ropts = RenderOptions {
+        spp: args.holdout_spp.max(1),
+        seed: args.seed,
+        walk: WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: 32,
+        },
+    };
+    let hold = pipeline::holdout_errors(&bundle, &material, &ropts, &stop)?;
+    let mut holdout = Vec::new();
+    for e in &hold {
+        let pic = colormap::error_map_picture(&e.error_map, 0.25);
+        write_png(
+            &report.join(format!("holdout_{}_{}.png", e.camera, e.light)),
+            pic,
+        )?;
+        holdout
+            .push(json!({"camera": e.camera, "light": e.light, "relative_rmse": e.relative_rmse}));
+        eprintln!(
+            "held out {}_{}: relative RMSE {:.2} %",
+            e.camera,
+            e.light,
+            100.0 * e.relative_rmse
+        );
+    }
+    let holdout_rmse = if hold.is_empty() {
+        serde_json::Value::Null
+    } else {
+        json!(hold.iter().map(|e| e.relative_rmse).sum::<f64>() / hold.len() as f64)
+    };
+    let last_losses = ck
+        .phases
+        .last()
+        .and_then(|p| p.get("losses"))
+        .cloned()
+        .unwrap_or(json!([]));
+    let iterations: u64 = ck
+        .phases
+        .iter()
+        .filter_map(|p| p.get("iterations").and_then(|v| v.as_u64()))
+        .sum();
+    let mut record = json!({
+        "losses": last_losses,
+        "iterations": iterations,
+        "holdout_rmse": holdout_rmse,
+        "holdout": holdout,
+        "phases": ck.phases,
+        "loss": LossKind::from(args.loss).name(),
+        "resolution": args.resolution,
+        "validation_seconds": t0.elapsed().as_secs_f64(),
+        "seconds": start_all.elapsed().as_secs_f64(),
+        "tool": format!("lamina fit {}", env!("CARGO_PKG_VERSION")),
+    });
+    if let Some(t) = &truth {
+        if t.model == material.model {
+            record["truth"] = texture_errors(&material, t);
+        }
+    }
+    material.fit = record;
+    plot_losses(&ck.phases, &report.join("loss.svg"))?;
+    io::write_material_path(&material, &args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!(
+        "wrote {} in {:.1} s (report in {})",
+        args.out.display(),
+        start_all.elapsed().as_secs_f64(),
+        report.display()
+    );
+    Ok(())
+}
+
+/// Relative RMSE of each texture against a ground truth of the same model and size,
+/// inside the truth's mask.
+fn texture_errors(m: &Material, t: &Material) -> serde_json::Value {
+    if (m.width, m.height) != (t.width, t.height) || m.model != t.model {
+        return json!(null);
+    }
+    let mut out = serde_json::Map::new();
+    for name in m.model.texture_names() {
+        let (Some(a), Some(b)) = (m.textures.get(*name), t.textures.get(*name)) else {
+            continue;
+        };
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for k in 0..a.data.len() {
+            if t.mask.data[k] < 128 || m.mask.data[k] < 128 {
+                continue;
+            }
+            for c in 0..3 {
+                num += f64::from(a.data[k][c] - b.data[k][c]).powi(2);
+                den += f64::from(b.data[k][c]).powi(2);
+            }
+        }
+        out.insert((*name).to_string(), json!((num / den.max(1e-300)).sqrt()));
+    }
+    let mut g = serde_json::Map::new();
+    for (k, v) in &m.globals {
+        if let Some(tv) = t.globals.get(k) {
+            g.insert(k.clone(), json!({"fit": v, "truth": tv}));
+        }
+    }
+    json!({"texture_relative_rmse": out, "globals": g})
+}
+
+/// The loss curve of every phase (log scale), as an SVG.
+fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
+    use plotters::prelude::*;
+    let curves: Vec<(String, Vec<f64>)> = phases
+        .iter()
+        .filter_map(|p| {
+            let name = p.get("phase")?.as_str()?.to_string();
+            let l: Vec<f64> = p
+                .get("losses")?
+                .as_array()?
+                .iter()
+                .filter_map(|v| v.as_f64())
+                .filter(|v| *v > 0.0)
+                .collect();
+            (!l.is_empty()).then_some((name, l))
+        })
+        .collect();
+    if curves.is_empty() {
+        return Ok(());
+    }
+    let mut svg = String::new();
+    {
+        let root =
+            SVGBackend::with_string(&mut svg, (900, 300 * curves.len() as u32)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        let areas = root.split_evenly((curves.len(), 1));
+        for (area, (name, l)) in areas.iter().zip(&curves) {
+            let lo = l.iter().cloned().fold(f64::INFINITY, f64::min);
+            let hi = l.iter().cloned().fold(0.0, f64::max);
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("{name}: relative loss"), ("sans-serif", 18))
+                .margin(10)
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0..l.len().max(2), (lo * 0.9..hi * 1.1).log_scale())
+                .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+            chart
+                .configure_mesh()
+                .x_desc("iteration")
+                .draw()
+                .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+            chart
+                .draw_series(LineSeries::new(
+                    l.iter().enumerate().map(|(i, v)| (i, *v)),
+                    &BLUE,
+                ))
+                .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        }
+        root.present().map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    }
+    write_file_atomic(path, svg.as_bytes())?;
+    Ok(())
+}

@@ -16,9 +16,12 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 
 pub mod adam;
+pub mod albedo_init;
 pub mod basic;
+pub mod layered;
 pub mod loss;
 pub mod obs;
+pub mod texdual;
 #[cfg(test)]
 mod testkit;
 

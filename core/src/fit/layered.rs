@@ -1,0 +1,1086 @@
+//! Phase 3 (paper Sec. 6): the position-free layered model on a fixed shape, by Adam on
+//! stochastic gradients of the pre-integrated estimator, from the albedo-mapping start
+//! ([`super::albedo_init`]).
+//!
+//! ## Parameters
+//! Per observed texel, 12 numbers: `albedo_front`, `albedo_back`, `thickness_front`,
+//! `thickness_back` (RGB). Globals: `roughness_front`, `roughness_back`, `g_front`,
+//! `g_back`, `ior`. Adam works in unconstrained coordinates that keep every value inside
+//! `model.md`'s ranges (no range loss is needed): `c = 0.999 · σ(a)` (logistic),
+//! `τ = exp(t)`, `α = exp(θ)`, `g = 0.95 · tanh(θ)`, `η = 1 + exp(θ)`, each coordinate
+//! clamped to a box (`τ ∈ [0.01, 60]`, `α ∈ [0.02, 1.5]`, `η ∈ [1.05, 2.5]`) so Adam's
+//! momentum cannot run away past a bound.
+//!
+//! ## Loss and its gradient
+//! The data term is the relative weighted ℓ2 of [`super::loss`],
+//! `L = Σ_o Σ_c w_oc (F_c(wi, wo) · E_oc − y_oc)² / Σ_o Σ_c w_oc y_oc²`, over every
+//! observation `o` of every texel, where `F` is the layered BSDF (the expectation of the
+//! estimator at `max_bounces`). Each step estimates its gradient without bias: per
+//! observation and channel, the `samples` paths are split into two independent halves
+//! `A` and `B`, each giving an estimate `F̂` and its parameter derivatives `∂F̂`
+//! (forward mode along fixed paths, `layered::walk`), and
+//! `∂[w r²] ≈ w E (r_A ∂F̂_B + r_B ∂F̂_A)`, `r = F̂ E − y`. Since `A` and `B` are
+//! independent, its expectation is `2 w r E ∂F` — the gradient of the loss *at the
+//! expected prediction* (not of the expected loss of a noisy render, which would add
+//! `w E² Var F̂` and pull the fit toward low-variance parameters). The reported loss is
+//! likewise `w r_A r_B`, unbiased for `w r²`.
+//!
+//! The weights `w` are held constant in the gradient, computed from a per-observation
+//! table of the estimator's mean and single-path variance, measured with
+//! `variance_samples` paths at the phase's start and then refreshed as an exponential
+//! moving average of the paths each step draws (iteratively reweighted least squares):
+//! for [`LossKind::VarianceWeighted`] `w = 1/Var` with `Var = E² Var₁(F̂)/samples` the
+//! Monte Carlo variance of the rendered value with this phase's samples per observation
+//! (plus [`LossKind::weight`]'s small relative and absolute floors); the table's values,
+//! not this step's paths, set the weight, so the weight is independent of the residual.
+//! The table is not part of the checkpoint; a resumed run re-measures it.
+//!
+//! Speed: per texel and step only `obs_per_texel` of its observations are used (a
+//! uniform random subset, the sum rescaled: still unbiased); the texture-only derivatives
+//! use [`TexDual`] (the interfaces' ratios are then exact sampling weights and are not
+//! re-evaluated); only a random fraction `globals_fraction` of the texels per step
+//! carries the nine-parameter derivatives that the globals need (rescaled by its
+//! inverse). Texels run in parallel ([`crate::par`]).
+//!
+//! Total variation (isotropic, smoothed: [`total_variation`]) on each texture channel —
+//! the albedos and the *log* thicknesses (thickness varies over decades) — couples
+//! neighbouring texels, with weight `tv_weight / texels` so that it does not grow with
+//! the resolution.
+
+use super::adam::Adam;
+use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
+use super::loss::{median_radiance, total_variation, LossKind};
+use super::obs::{Obs, Observations};
+use super::texdual::TexDual;
+use super::{check_cancel, FitError, Monitor};
+use crate::bundle::ObjectPlane;
+use crate::image::{FloatImage, GrayImage, RgbImage};
+use crate::layered::slab::{ChannelParams, Slab};
+use crate::layered::walk::{self, Estimator, Query, WalkConfig};
+use crate::layered::LayeredParams;
+use crate::material::{Material, ModelKind};
+use crate::math::{Dual, Real, Sampler};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Settings of the layered phase.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LayeredFitOptions {
+    /// Adam steps.
+    pub iterations: usize,
+    /// Paths per observation, channel and step (split into two independent halves; ≥ 2).
+    pub samples: u32,
+    /// Observations per texel and step, a random subset (0: all).
+    pub obs_per_texel: usize,
+    /// Adam learning rates of the unconstrained albedo, log-thickness and globals.
+    pub lr_albedo: f64,
+    pub lr_thickness: f64,
+    pub lr_globals: f64,
+    /// The learning rates decay geometrically to this fraction at the last iteration.
+    pub lr_final: f64,
+    pub loss: LossKind,
+    /// Weight of the total variation of the textures (0: none).
+    pub tv_weight: f64,
+    /// Whether the globals are fitted.
+    pub fit_globals: bool,
+    /// Fraction of texels per step whose paths carry the globals' derivatives.
+    pub globals_fraction: f64,
+    /// Paths per observation and channel for the initial mean/variance table (≥ 2).
+    pub variance_samples: u32,
+    /// Weight of a step's paths in the table's moving average.
+    pub variance_ema: f64,
+    /// The walk's path-length limit (the paper's 32).
+    pub max_bounces: u32,
+    pub seed: u64,
+}
+
+impl Default for LayeredFitOptions {
+    fn default() -> Self {
+        Self {
+            iterations: 300,
+            samples: 2,
+            obs_per_texel: 16,
+            lr_albedo: 0.05,
+            lr_thickness: 0.05,
+            lr_globals: 0.02,
+            lr_final: 0.1,
+            loss: LossKind::VarianceWeighted,
+            tv_weight: 0.0,
+            fit_globals: true,
+            globals_fraction: 0.2,
+            variance_samples: 8,
+            variance_ema: 0.2,
+            max_bounces: 32,
+            seed: 1,
+        }
+    }
+}
+
+impl LayeredFitOptions {
+    fn walk(&self) -> WalkConfig {
+        WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: self.max_bounces,
+        }
+    }
+    fn check(&self) -> Result<(), FitError> {
+        if self.samples < 2 {
+            return Err(FitError::Invalid(format!(
+                "layered fit: samples per observation must be at least 2 (two independent halves), got {}",
+                self.samples
+            )));
+        }
+        if self.variance_samples < 2 {
+            return Err(FitError::Invalid(format!(
+                "layered fit: variance_samples must be at least 2, got {}",
+                self.variance_samples
+            )));
+        }
+        if !(self.globals_fraction > 0.0 && self.globals_fraction <= 1.0) {
+            return Err(FitError::Invalid(format!(
+                "layered fit: globals_fraction must be in (0, 1], got {}",
+                self.globals_fraction
+            )));
+        }
+        if !(self.variance_ema > 0.0 && self.variance_ema <= 1.0) {
+            return Err(FitError::Invalid(format!(
+                "layered fit: variance_ema must be in (0, 1], got {}",
+                self.variance_ema
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The result of the layered phase: per observed texel (in `Observations::texels` order)
+/// `[albedo_front, albedo_back, thickness_front, thickness_back]` RGB.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LayeredFit {
+    pub globals: LayeredGlobals,
+    pub texels: Vec<TexelParams>,
+    /// Relative data loss (estimated, before each step).
+    pub losses: Vec<f64>,
+}
+
+const ALBEDO_MAX: f64 = 0.999;
+const ALBEDO_THETA: (f64, f64) = (-9.0, 9.0);
+const THICKNESS_RANGE: (f64, f64) = (0.01, 60.0);
+const ROUGHNESS_RANGE: (f64, f64) = (0.02, 1.5);
+const IOR_RANGE: (f64, f64) = (1.05, 2.5);
+const G_MAX: f64 = 0.95;
+const G_THETA: f64 = 2.5;
+
+fn albedo_of(a: f64) -> f64 {
+    ALBEDO_MAX / (1.0 + (-a).exp())
+}
+/// `dc/da` at albedo `c`.
+fn albedo_slope(c: f64) -> f64 {
+    c * (1.0 - c / ALBEDO_MAX)
+}
+fn theta_of_albedo(c: f64) -> f64 {
+    let x = (c / ALBEDO_MAX).clamp(1e-4, 1.0 - 1e-4);
+    (x / (1.0 - x)).ln().clamp(ALBEDO_THETA.0, ALBEDO_THETA.1)
+}
+
+fn globals_of(t: &[f64]) -> LayeredGlobals {
+    LayeredGlobals {
+        roughness_front: t[0].exp(),
+        roughness_back: t[1].exp(),
+        g_front: G_MAX * t[2].tanh(),
+        g_back: G_MAX * t[3].tanh(),
+        ior: 1.0 + t[4].exp(),
+    }
+}
+/// `d(global)/dθ` per global.
+fn globals_slope(g: &LayeredGlobals) -> [f64; 5] {
+    [
+        g.roughness_front,
+        g.roughness_back,
+        G_MAX * (1.0 - (g.g_front / G_MAX).powi(2)),
+        G_MAX * (1.0 - (g.g_back / G_MAX).powi(2)),
+        g.ior - 1.0,
+    ]
+}
+fn theta_of_globals(g: &LayeredGlobals) -> Vec<f64> {
+    let mut t = vec![
+        g.roughness_front.ln(),
+        g.roughness_back.ln(),
+        (g.g_front / G_MAX).clamp(-0.999, 0.999).atanh(),
+        (g.g_back / G_MAX).clamp(-0.999, 0.999).atanh(),
+        (g.ior - 1.0).max(1e-9).ln(),
+    ];
+    clamp_globals(&mut t);
+    t
+}
+fn clamp_globals(t: &mut [f64]) {
+    let (r0, r1) = (ROUGHNESS_RANGE.0.ln(), ROUGHNESS_RANGE.1.ln());
+    t[0] = t[0].clamp(r0, r1);
+    t[1] = t[1].clamp(r0, r1);
+    t[2] = t[2].clamp(-G_THETA, G_THETA);
+    t[3] = t[3].clamp(-G_THETA, G_THETA);
+    t[4] = t[4].clamp((IOR_RANGE.0 - 1.0).ln(), (IOR_RANGE.1 - 1.0).ln());
+}
+
+/// One channel of a texel's stack.
+fn channel(t: &TexelParams, g: &LayeredGlobals, c: usize) -> ChannelParams<f64> {
+    ChannelParams {
+        albedo: [t[0][c], t[1][c]],
+        thickness: [t[2][c], t[3][c]],
+        g: [g.g_front, g.g_back],
+        roughness: [g.roughness_front, g.roughness_back],
+        ior: g.ior,
+    }
+}
+
+/// A texel's parameters as a [`LayeredParams`].
+pub fn layered_params(t: &TexelParams, g: &LayeredGlobals) -> LayeredParams {
+    LayeredParams {
+        albedo_front: t[0],
+        albedo_back: t[1],
+        thickness_front: t[2],
+        thickness_back: t[3],
+        g_front: g.g_front,
+        g_back: g.g_back,
+        roughness_front: g.roughness_front,
+        roughness_back: g.roughness_back,
+        ior: g.ior,
+    }
+}
+
+/// Per-texel parameters from the unconstrained coordinates.
+fn texels_of(ta: &[f64], tt: &[f64]) -> Vec<TexelParams> {
+    ta.chunks_exact(6)
+        .zip(tt.chunks_exact(6))
+        .map(|(a, t)| {
+            let mut p = [[0.0; 3]; 4];
+            for c in 0..3 {
+                p[0][c] = albedo_of(a[c]);
+                p[1][c] = albedo_of(a[3 + c]);
+                p[2][c] = t[c].exp();
+                p[3][c] = t[3 + c].exp();
+            }
+            p
+        })
+        .collect()
+}
+
+/// The estimator's running mean and single-path variance of `F` per channel, for one
+/// observation (the loss weights' source).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ObsStat {
+    pub mean: [f32; 3],
+    pub var: [f32; 3],
+}
+
+/// The value and the nine derivatives (in `PARAM_NAMES` order) of a walk's result.
+trait Parts: Real {
+    fn parts(self) -> (f64, [f64; 9]);
+    fn seed(p: &ChannelParams<f64>) -> ChannelParams<Self>;
+    /// Whether the globals' derivatives are carried.
+    const FULL: bool;
+}
+impl Parts for Dual<9> {
+    fn parts(self) -> (f64, [f64; 9]) {
+        (self.v, self.d)
+    }
+    fn seed(p: &ChannelParams<f64>) -> ChannelParams<Self> {
+        p.seeded()
+    }
+    const FULL: bool = true;
+}
+impl Parts for TexDual {
+    fn parts(self) -> (f64, [f64; 9]) {
+        let mut d = [0.0; 9];
+        d[..4].copy_from_slice(&self.0.d);
+        (self.0.v, d)
+    }
+    fn seed(p: &ChannelParams<f64>) -> ChannelParams<Self> {
+        ChannelParams {
+            albedo: [TexDual::var(p.albedo[0], 0), TexDual::var(p.albedo[1], 1)],
+            thickness: [
+                TexDual::var(p.thickness[0], 2),
+                TexDual::var(p.thickness[1], 3),
+            ],
+            g: p.g.map(TexDual::cst),
+            roughness: p.roughness.map(TexDual::cst),
+            ior: TexDual::cst(p.ior),
+        }
+    }
+    const FULL: bool = false;
+}
+
+/// The loss weight of channel `c` of an observation from its table entry.
+fn weight(loss: LossKind, st: &ObsStat, o: &Obs, c: usize, samples: u32, scale: f64) -> f64 {
+    let e = f64::from(o.irradiance[c]);
+    let pred = f64::from(st.mean[c]) * e;
+    let var = f64::from(st.var[c]) * e * e / f64::from(samples);
+    loss.weight(pred, Some(var), scale)
+}
+
+/// One texel's share of a step.
+#[derive(Clone, Debug, Default)]
+struct TexelGrad {
+    /// `Σ w r_A r_B` (rescaled for the subset).
+    loss: f64,
+    /// `Σ w y²` over all its observations.
+    norm: f64,
+    /// d loss / d physical parameter, index `4·param... `: `[param · 3 + channel]`.
+    grad: [f64; 12],
+    /// d loss / d globals (physical, `LayeredGlobals` order), rescaled for the fraction.
+    glob: [f64; 5],
+    /// New table entries: (index into the texel's observations, entry).
+    updates: Vec<(u32, ObsStat)>,
+}
+
+/// Where the paths of one step are sampled (`base`) and where the loss and its
+/// derivatives are evaluated (`eval`); the same except in finite-difference tests.
+struct Point<'a> {
+    eval: &'a TexelParams,
+    base: &'a TexelParams,
+    g_eval: &'a LayeredGlobals,
+    g_base: &'a LayeredGlobals,
+}
+
+fn texel_stream(iteration: usize, k: usize) -> u64 {
+    ((iteration as u64) << 32) | k as u64
+}
+
+/// One texel's loss, gradient and table updates for one step.
+fn texel_gradient(
+    list: &[Obs],
+    stats: &[ObsStat],
+    at: &Point<'_>,
+    opts: &LayeredFitOptions,
+    scale: f64,
+    stream: u64,
+) -> TexelGrad {
+    let mut rng = Sampler::new(opts.seed, stream);
+    let full = opts.fit_globals && rng.next_f64() < opts.globals_fraction;
+    let n = list.len();
+    let m = if opts.obs_per_texel == 0 {
+        n
+    } else {
+        opts.obs_per_texel.min(n)
+    };
+    let mut idx: Vec<u32> = (0..n as u32).collect();
+    if m < n {
+        for i in 0..m {
+            let j = i + ((rng.next_f64() * (n - i) as f64) as usize).min(n - i - 1);
+            idx.swap(i, j);
+        }
+    }
+    idx.truncate(m);
+    let factor = n as f64 / m.max(1) as f64;
+    let mut out = TexelGrad::default();
+    for (o, st) in list.iter().zip(stats) {
+        for c in 0..3 {
+            let y = f64::from(o.radiance[c]);
+            out.norm += weight(opts.loss, st, o, c, opts.samples, scale) * y * y;
+        }
+    }
+    out.updates = idx.iter().map(|&j| (j, stats[j as usize])).collect();
+    let gscale = factor / opts.globals_fraction;
+    for c in 0..3 {
+        let p0 = channel(at.base, at.g_base, c);
+        let p = channel(at.eval, at.g_eval, c);
+        if full {
+            channel_terms::<Dual<9>>(
+                list, stats, &idx, &p, &p0, c, opts, scale, factor, gscale, &mut rng, &mut out,
+            );
+        } else {
+            channel_terms::<TexDual>(
+                list, stats, &idx, &p, &p0, c, opts, scale, factor, gscale, &mut rng, &mut out,
+            );
+        }
+    }
+    out
+}
+
+#[allow(clippy::too_many_arguments)]
+fn channel_terms<T: Parts>(
+    list: &[Obs],
+    stats: &[ObsStat],
+    idx: &[u32],
+    p: &ChannelParams<f64>,
+    p0: &ChannelParams<f64>,
+    c: usize,
+    opts: &LayeredFitOptions,
+    scale: f64,
+    factor: f64,
+    gscale: f64,
+    rng: &mut Sampler,
+    out: &mut TexelGrad,
+) {
+    let slab = Slab::new(&T::seed(p));
+    let slab0 = Slab::new(p0);
+    let cfg = opts.walk();
+    let s = opts.samples as usize;
+    let half = s / 2;
+    let beta = opts.variance_ema as f32;
+    for (u, &j) in idx.iter().enumerate() {
+        let o = &list[j as usize];
+        let (wi, wo) = (o.wi(), o.wo());
+        let (mut sa, mut sb) = (T::cst(0.0), T::cst(0.0));
+        let (mut sum, mut sum2) = (0.0, 0.0);
+        for i in 0..s {
+            let x = walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, rng)[0];
+            if i < half {
+                sa += x;
+            } else {
+                sb += x;
+            }
+            let v = x.val();
+            sum += v;
+            sum2 += v * v;
+        }
+        let (va, da) = (sa / half as f64).parts();
+        let (vb, db) = (sb / (s - half) as f64).parts();
+        let e = f64::from(o.irradiance[c]);
+        let y = f64::from(o.radiance[c]);
+        let w = weight(opts.loss, &stats[j as usize], o, c, opts.samples, scale);
+        let (ra, rb) = (va * e - y, vb * e - y);
+        out.loss += factor * w * ra * rb;
+        let k = factor * w * e;
+        for q in 0..4 {
+            out.grad[q * 3 + c] += k * (ra * db[q] + rb * da[q]);
+        }
+        if T::FULL {
+            let kg = gscale * w * e;
+            // PARAM_NAMES: g_front 4, g_back 5, roughness_front 6, roughness_back 7, ior 8.
+            for (gi, q) in [6, 7, 4, 5, 8].into_iter().enumerate() {
+                out.glob[gi] += kg * (ra * db[q] + rb * da[q]);
+            }
+        }
+        // The table's moving average (used from the next step on).
+        let mean = (sum / s as f64) as f32;
+        let var = ((sum2 - sum * sum / s as f64) / (s - 1) as f64).max(0.0) as f32;
+        let st = &mut out.updates[u].1;
+        st.mean[c] += beta * (mean - st.mean[c]);
+        st.var[c] += beta * (var - st.var[c]);
+    }
+}
+
+/// The step-wise resumable state of the layered phase (serde: a checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct LayeredState {
+    /// Steps taken.
+    pub iteration: usize,
+    /// Per texel `[front RGB, back RGB]`, logistic coordinates.
+    pub theta_albedo: Vec<f64>,
+    /// Per texel `[front RGB, back RGB]`, `ln τ`.
+    pub theta_thickness: Vec<f64>,
+    /// `[ln α_f, ln α_b, atanh(g_f/0.95), atanh(g_b/0.95), ln(η − 1)]`.
+    pub theta_globals: Vec<f64>,
+    adam_albedo: Adam,
+    adam_thickness: Adam,
+    adam_globals: Adam,
+    /// Relative data loss before each step.
+    pub losses: Vec<f64>,
+    /// The loss's brightness scale (median observed radiance).
+    pub scale: f64,
+    /// Sizes of the observations it was made for (checked on every step).
+    pub texels: usize,
+    pub observations: usize,
+    /// Mean/variance table per observation; not checkpointed (re-measured on resume).
+    #[serde(skip)]
+    stats: Vec<ObsStat>,
+}
+
+impl LayeredState {
+    /// The current globals.
+    pub fn globals(&self) -> LayeredGlobals {
+        globals_of(&self.theta_globals)
+    }
+    /// The current per-texel parameters.
+    pub fn texel_params(&self) -> Vec<TexelParams> {
+        texels_of(&self.theta_albedo, &self.theta_thickness)
+    }
+    /// The fit so far.
+    pub fn fit(&self) -> LayeredFit {
+        LayeredFit {
+            globals: self.globals(),
+            texels: self.texel_params(),
+            losses: self.losses.clone(),
+        }
+    }
+    /// The loss-weight table (tests, diagnostics).
+    pub fn stats(&self) -> &[ObsStat] {
+        &self.stats
+    }
+}
+
+fn check_sizes(state: &LayeredState, obs: &Observations) -> Result<(), FitError> {
+    if state.texels != obs.len() || state.observations != obs.obs.len() {
+        return Err(FitError::Invalid(format!(
+            "layered state was made for {} texels / {} observations, given {} / {}",
+            state.texels,
+            state.observations,
+            obs.len(),
+            obs.obs.len()
+        )));
+    }
+    Ok(())
+}
+
+/// Measure the mean/variance table at the current parameters with `variance_samples`
+/// paths per observation and channel.
+fn measure_stats(
+    state: &LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<Vec<ObsStat>, FitError> {
+    let g = state.globals();
+    let tex = state.texel_params();
+    let cfg = opts.walk();
+    let n = opts.variance_samples as usize;
+    let mut per: Vec<Vec<ObsStat>> = vec![Vec::new(); obs.len()];
+    crate::par::for_each_indexed(&mut per, |k, out| {
+        if monitor.cancelled() {
+            return;
+        }
+        let list = obs.of(k);
+        *out = vec![ObsStat::default(); list.len()];
+        let mut rng = Sampler::new(opts.seed ^ 0x7ab1_e000, texel_stream(state.iteration, k));
+        for c in 0..3 {
+            let slab = Slab::new(&channel(&tex[k], &g, c));
+            for (o, st) in list.iter().zip(out.iter_mut()) {
+                let (wi, wo) = (o.wi(), o.wo());
+                let (mut sum, mut sum2) = (0.0, 0.0);
+                for _ in 0..n {
+                    let v = walk::sample(&slab, &slab, wi, Query::Point { wo }, cfg, &mut rng)[0];
+                    sum += v;
+                    sum2 += v * v;
+                }
+                st.mean[c] = (sum / n as f64) as f32;
+                st.var[c] = ((sum2 - sum * sum / n as f64) / (n - 1) as f64).max(0.0) as f32;
+            }
+        }
+    });
+    check_cancel(monitor)?;
+    Ok(per.into_iter().flatten().collect())
+}
+
+/// Set up the layered phase at `init` (usually [`super::albedo_init::albedo_mapping`]'s).
+pub fn start(
+    obs: &Observations,
+    init: &LayeredStart,
+    opts: &LayeredFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<LayeredState, FitError> {
+    opts.check()?;
+    if obs.is_empty() {
+        return Err(FitError::Invalid(
+            "no texel is observed by any capture".into(),
+        ));
+    }
+    if init.texels.len() != obs.len() {
+        return Err(FitError::Invalid(format!(
+            "layered start has {} texels, the observations {}",
+            init.texels.len(),
+            obs.len()
+        )));
+    }
+    let n = obs.len();
+    let (mut ta, mut tt) = (vec![0.0; 6 * n], vec![0.0; 6 * n]);
+    let (t0, t1) = (THICKNESS_RANGE.0.ln(), THICKNESS_RANGE.1.ln());
+    for (k, t) in init.texels.iter().enumerate() {
+        for c in 0..3 {
+            ta[6 * k + c] = theta_of_albedo(t[0][c]);
+            ta[6 * k + 3 + c] = theta_of_albedo(t[1][c]);
+            tt[6 * k + c] = t[2][c].max(1e-300).ln().clamp(t0, t1);
+            tt[6 * k + 3 + c] = t[3][c].max(1e-300).ln().clamp(t0, t1);
+        }
+    }
+    let mut state = LayeredState {
+        iteration: 0,
+        theta_albedo: ta,
+        theta_thickness: tt,
+        theta_globals: theta_of_globals(&init.globals),
+        adam_albedo: Adam::new(6 * n, opts.lr_albedo),
+        adam_thickness: Adam::new(6 * n, opts.lr_thickness),
+        adam_globals: Adam::new(5, opts.lr_globals),
+        losses: Vec::new(),
+        scale: median_radiance(obs.obs.iter().flat_map(|o| o.radiance)),
+        texels: n,
+        observations: obs.obs.len(),
+        stats: Vec::new(),
+    };
+    state.stats = measure_stats(&state, obs, opts, monitor)?;
+    Ok(state)
+}
+
+/// The objective's pieces at one point, for one step's random numbers.
+struct Evaluation {
+    /// Relative data loss.
+    loss: f64,
+    /// Total variation term.
+    tv: f64,
+    /// Gradients in the unconstrained coordinates.
+    g_albedo: Vec<f64>,
+    g_thickness: Vec<f64>,
+    g_globals: [f64; 5],
+    updates: Vec<Vec<(u32, ObsStat)>>,
+}
+
+/// The loss and its gradient at `(theta_*)`, paths sampled at `base` (the same except in
+/// finite-difference tests), with the random numbers of step `iteration`.
+fn evaluate(
+    state: &LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    eval: (&[f64], &[f64], &[f64]),
+    iteration: usize,
+) -> Evaluation {
+    let n = state.texels;
+    let (tex0, g0) = (state.texel_params(), state.globals());
+    let (tex, g) = (texels_of(eval.0, eval.1), globals_of(eval.2));
+    let mut out = vec![TexelGrad::default(); n];
+    let scale = state.scale;
+    crate::par::for_each_indexed(&mut out, |k, o| {
+        let at = Point {
+            eval: &tex[k],
+            base: &tex0[k],
+            g_eval: &g,
+            g_base: &g0,
+        };
+        let r = obs.offsets[k] as usize..obs.offsets[k + 1] as usize;
+        *o = texel_gradient(
+            obs.of(k),
+            &state.stats[r],
+            &at,
+            opts,
+            scale,
+            texel_stream(iteration, k),
+        );
+    });
+    let norm: f64 = out.iter().map(|t| t.norm).sum::<f64>().max(1e-300);
+    let loss = out.iter().map(|t| t.loss).sum::<f64>() / norm;
+    // Physical gradients → unconstrained.
+    let mut ga = vec![0.0; 6 * n];
+    let mut gt = vec![0.0; 6 * n];
+    let mut gg = [0.0; 5];
+    for (k, t) in out.iter().enumerate() {
+        for c in 0..3 {
+            ga[6 * k + c] = t.grad[c] / norm * albedo_slope(tex[k][0][c]);
+            ga[6 * k + 3 + c] = t.grad[3 + c] / norm * albedo_slope(tex[k][1][c]);
+            gt[6 * k + c] = t.grad[6 + c] / norm * tex[k][2][c];
+            gt[6 * k + 3 + c] = t.grad[9 + c] / norm * tex[k][3][c];
+        }
+        for (a, b) in gg.iter_mut().zip(t.glob) {
+            *a += b / norm;
+        }
+    }
+    let slope = globals_slope(&g);
+    for (a, s) in gg.iter_mut().zip(slope) {
+        *a *= s;
+    }
+    if !opts.fit_globals {
+        gg = [0.0; 5];
+    }
+    // Total variation over the texture grid, per channel.
+    let mut tv = 0.0;
+    if opts.tv_weight > 0.0 {
+        let (w, h) = (obs.width, obs.height);
+        let mut active = vec![false; w * h];
+        for &t in &obs.texels {
+            active[t as usize] = true;
+        }
+        let lambda = opts.tv_weight / n as f64;
+        let mut vals = vec![0.0; w * h];
+        let mut grid = vec![0.0; w * h];
+        for q in 0..12 {
+            // q < 6: albedo (front RGB, back RGB) in value; else log thickness.
+            let (layer, c) = ((q % 6) / 3, q % 3);
+            for (k, &t) in obs.texels.iter().enumerate() {
+                vals[t as usize] = if q < 6 {
+                    tex[k][layer][c]
+                } else {
+                    tex[k][2 + layer][c].ln()
+                };
+            }
+            grid.iter_mut().for_each(|x| *x = 0.0);
+            tv += total_variation(&vals, w, h, &active, lambda, 1e-3, &mut grid);
+            for (k, &t) in obs.texels.iter().enumerate() {
+                let d = grid[t as usize];
+                let i = 6 * k + 3 * layer + c;
+                if q < 6 {
+                    ga[i] += d * albedo_slope(tex[k][layer][c]);
+                } else {
+                    gt[i] += d;
+                }
+            }
+        }
+    }
+    Evaluation {
+        loss,
+        tv,
+        g_albedo: ga,
+        g_thickness: gt,
+        g_globals: gg,
+        updates: out.into_iter().map(|t| t.updates).collect(),
+    }
+}
+
+/// One Adam step of the layered phase; returns the relative data loss before it.
+pub fn step(
+    state: &mut LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<f64, FitError> {
+    check_cancel(monitor)?;
+    opts.check()?;
+    check_sizes(state, obs)?;
+    if state.stats.len() != obs.obs.len() {
+        state.stats = measure_stats(state, obs, opts, monitor)?;
+    }
+    let it = state.iteration;
+    let theta = (
+        state.theta_albedo.clone(),
+        state.theta_thickness.clone(),
+        state.theta_globals.clone(),
+    );
+    let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
+    // Learning-rate schedule: geometric decay to `lr_final` at the last iteration.
+    let frac = it as f64 / (opts.iterations.max(2) - 1) as f64;
+    let decay = opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0));
+    state.adam_albedo.learning_rate = opts.lr_albedo * decay;
+    state.adam_thickness.learning_rate = opts.lr_thickness * decay;
+    state.adam_globals.learning_rate = opts.lr_globals * decay;
+    state.adam_albedo.step(&mut state.theta_albedo, &ev.g_albedo);
+    state.adam_thickness.step(&mut state.theta_thickness, &ev.g_thickness);
+    if opts.fit_globals {
+        state
+            .adam_globals
+            .step(&mut state.theta_globals, &ev.g_globals);
+        clamp_globals(&mut state.theta_globals);
+    }
+    for a in &mut state.theta_albedo {
+        *a = a.clamp(ALBEDO_THETA.0, ALBEDO_THETA.1);
+    }
+    let (t0, t1) = (THICKNESS_RANGE.0.ln(), THICKNESS_RANGE.1.ln());
+    for t in &mut state.theta_thickness {
+        *t = t.clamp(t0, t1);
+    }
+    for (k, ups) in ev.updates.into_iter().enumerate() {
+        let base = obs.offsets[k] as usize;
+        for (j, st) in ups {
+            state.stats[base + j as usize] = st;
+        }
+    }
+    state.iteration += 1;
+    state.losses.push(ev.loss);
+    monitor.progress(
+        "layered",
+        state.iteration as u64,
+        opts.iterations as u64,
+        Some(ev.loss + ev.tv),
+    );
+    Ok(ev.loss)
+}
+
+/// The whole layered phase: [`start`], then [`step`] until `opts.iterations`.
+pub fn fit_layered(
+    obs: &Observations,
+    init: &LayeredStart,
+    opts: &LayeredFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<LayeredFit, FitError> {
+    let mut state = start(obs, init, opts, monitor)?;
+    resume(&mut state, obs, opts, monitor)
+}
+
+/// Continue a (possibly deserialised) state until `opts.iterations`.
+pub fn resume(
+    state: &mut LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<LayeredFit, FitError> {
+    while state.iteration < opts.iterations {
+        step(state, obs, opts, monitor)?;
+    }
+    Ok(state.fit())
+}
+
+impl LayeredFit {
+    /// The parameters of the `k`-th observed texel.
+    pub fn params(&self, k: usize) -> LayeredParams {
+        layered_params(&self.texels[k], &self.globals)
+    }
+
+    /// A layered [`Material`] over the observations' texture grid: each texture's
+    /// unobserved texels take the value of the nearest observed one (breadth-first over
+    /// 4-neighbours); `fit` becomes the material's fit record.
+    pub fn to_material(
+        &self,
+        obs: &Observations,
+        object_plane: ObjectPlane,
+        height_mm: &FloatImage,
+        mask: &GrayImage,
+        fit: serde_json::Value,
+    ) -> Result<Material, FitError> {
+        let (w, h) = (obs.width, obs.height);
+        if (height_mm.width, height_mm.height) != (w, h) || (mask.width, mask.height) != (w, h) {
+            return Err(FitError::Invalid(format!(
+                "height map {}×{} and mask {}×{} must match the texture grid {w}×{h}",
+                height_mm.width, height_mm.height, mask.width, mask.height
+            )));
+        }
+        if self.texels.len() != obs.len() {
+            return Err(FitError::Invalid(format!(
+                "layered fit has {} texels, the observations {}",
+                self.texels.len(),
+                obs.len()
+            )));
+        }
+        let source = nearest_observed(obs);
+        let mut textures = BTreeMap::new();
+        for (q, name) in ModelKind::Layered.texture_names().iter().enumerate() {
+            let mut img = RgbImage::new(w, h);
+            for (p, src) in img.data.iter_mut().zip(&source) {
+                if let Some(k) = src {
+                    *p = self.texels[*k as usize][q].map(|x| x as f32);
+                }
+            }
+            textures.insert((*name).to_string(), img);
+        }
+        let globals = ModelKind::Layered
+            .global_names()
+            .iter()
+            .zip(self.globals.to_array())
+            .map(|(n, v)| ((*n).to_string(), v))
+            .collect();
+        Ok(Material {
+            model: ModelKind::Layered,
+            object_plane,
+            width: w,
+            height: h,
+            globals,
+            textures,
+            height_mm: height_mm.clone(),
+            mask: mask.clone(),
+            fit,
+            extra: Default::default(),
+        })
+    }
+}
+
+/// For every texel of the grid, the index (into `obs.texels`) of the nearest observed
+/// texel by breadth-first search over 4-neighbours; `None` only when nothing is observed.
+pub fn nearest_observed(obs: &Observations) -> Vec<Option<u32>> {
+    let (w, h) = (obs.width, obs.height);
+    let mut src: Vec<Option<u32>> = vec![None; w * h];
+    let mut queue = std::collections::VecDeque::new();
+    for (k, &t) in obs.texels.iter().enumerate() {
+        if let Some(s) = src.get_mut(t as usize) {
+            *s = Some(k as u32);
+            queue.push_back(t as usize);
+        }
+    }
+    while let Some(p) = queue.pop_front() {
+        let (i, j) = (p % w, p / w);
+        let v = src[p];
+        let mut visit = |q: usize| {
+            if src[q].is_none() {
+                src[q] = v;
+                queue.push_back(q);
+            }
+        };
+        if i > 0 {
+            visit(p - 1);
+        }
+        if i + 1 < w {
+            visit(p + 1);
+        }
+        if j > 0 {
+            visit(p - w);
+        }
+        if j + 1 < h {
+            visit(p + w);
+        }
+    }
+    src
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::fit::albedo_init::{albedo_mapping, InitOptions};
+    use crate::fit::basic::{fit_basic, BasicFitOptions, BasicGlobals};
+    use crate::fit::obs::{gather, GatherOptions};
+    use crate::fit::{testkit, Silent};
+    use std::time::Instant;
+
+    /// Observations of `example:leaf` (layered truth) at `res` texels, their radiance
+    /// replaced by `F · E` of the true texel with `samples` paths (near-exact targets),
+    /// and the truth per observed texel.
+    pub(crate) fn synthetic(
+        res: usize,
+        samples: u64,
+    ) -> (Observations, Vec<TexelParams>, LayeredGlobals) {
+        let p = testkit::problem(ModelKind::Layered, res, 1);
+        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
+        let mut o = gather(
+            &p.bundle,
+            &p.truth.height_mm,
+            &p.truth.mask,
+            &all,
+            &GatherOptions::default(),
+            &Silent,
+        )
+        .unwrap();
+        let g = |n: &str| p.truth.globals[n];
+        let globals = LayeredGlobals {
+            roughness_front: g("roughness_front"),
+            roughness_back: g("roughness_back"),
+            g_front: g("g_front"),
+            g_back: g("g_back"),
+            ior: g("ior"),
+        };
+        let truth: Vec<TexelParams> = o
+            .texels
+            .iter()
+            .map(|&t| {
+                let (i, j) = (t as usize % o.width, t as usize / o.width);
+                let lp = p.truth.layered_at(i, j);
+                [
+                    lp.albedo_front,
+                    lp.albedo_back,
+                    lp.thickness_front,
+                    lp.thickness_back,
+                ]
+            })
+            .collect();
+        let cfg = WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: 32,
+        };
+        let offsets = o.offsets.clone();
+        for k in 0..truth.len() {
+            let lp = layered_params(&truth[k], &globals);
+            for (n, ob) in o.obs[offsets[k] as usize..offsets[k + 1] as usize]
+                .iter_mut()
+                .enumerate()
+            {
+                let f = crate::layered::eval(&lp, ob.wi(), ob.wo(), cfg, samples, 99, (k * 64 + n) as u64);
+                for c in 0..3 {
+                    ob.radiance[c] = (f.mean[c] * f64::from(ob.irradiance[c])) as f32;
+                }
+            }
+        }
+        (o, truth, globals)
+    }
+
+    /// A tiny hand-made problem: a 3×2 grid, a few observations per texel.
+    fn tiny() -> (Observations, LayeredStart) {
+        let dirs = [
+            ([0.3f32, 0.1, 0.948], [-0.2f32, 0.3, 0.933]),
+            ([0.3, 0.1, 0.948], [-0.2, 0.3, -0.933]),
+            ([0.5, -0.2, -0.843], [0.1, 0.1, -0.99]),
+            ([0.0, 0.6, 0.8], [0.0, -0.6, 0.8]),
+        ];
+        let mut o = Observations {
+            width: 3,
+            height: 2,
+            offsets: vec![0],
+            ..Default::default()
+        };
+        for t in 0..6u32 {
+            if t == 4 {
+                continue;
+            }
+            o.texels.push(t);
+            for (n, (wi, wo)) in dirs.iter().enumerate() {
+                o.obs.push(Obs {
+                    capture: n as u32,
+                    wi: *wi,
+                    wo: *wo,
+                    irradiance: [1.0, 0.8, 1.2],
+                    radiance: [0.05 + 0.01 * t as f32, 0.08, 0.03],
+                });
+            }
+            o.offsets.push(o.obs.len() as u32);
+        }
+        let texels = (0..o.len())
+            .map(|k| {
+                let x = k as f64 * 0.03;
+                [
+                    [0.6 + x, 0.75, 0.4],
+                    [0.8, 0.9 - x, 0.65],
+                    [1.5, 1.2 + x, 2.0],
+                    [2.0, 1.8, 2.5 - x],
+                ]
+            })
+            .collect();
+        let init = LayeredStart {
+            globals: LayeredGlobals {
+                roughness_front: 0.25,
+                roughness_back: 0.4,
+                g_front: 0.3,
+                g_back: 0.1,
+                ior: 1.45,
+            },
+            texels,
+        };
+        (o, init)
+    }
+
+    #[test]
+    fn gradient_matches_central_differences_on_fixed_paths() {
+        // The loss of one step's random numbers, evaluated with paths held fixed at the
+        // current point (reweighted, as the derivatives are), against central differences
+        // in every unconstrained coordinate: texture parameters and globals.
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            samples: 4,
+            obs_per_texel: 3,
+            globals_fraction: 1.0,
+            tv_weight: 0.05,
+            ..Default::default()
+        };
+        let state = start(&o, &init, &opts, &Silent).unwrap();
+        let th = (
+            state.theta_albedo.clone(),
+            state.theta_thickness.clone(),
+            state.theta_globals.clone(),
+        );
+        let it = 5;
+        let ev = evaluate(&state, &o, &opts, (&th.0, &th.1, &th.2), it);
+        let objective = |ta: &[f64], tt: &[f64], tg: &[f64]| {
+            let e = evaluate(&state, &o, &opts, (ta, tt, tg), it);
+            e.loss + e.tv
+        };
+        let h = 1e-5;
+        let check = |name: String, analytic: f64, fd: f64| {
+            let tol = 2e-4 * analytic.abs().max(fd.abs()) + 1e-9;
+            assert!(
+                (analytic - fd).abs() <= tol,
+                "{name}: analytic {analytic} vs central difference {fd}"
+            );
+        };
+        for i in [0, 4, 8, 13, 29] {
+            let (mut p, mut m) = (th.0.clone(), th.0.clone());
+            p[i] += h;
+            m[i] -= h;
+            let fd = (objective(&p, &th.1, &th.2) - objective(&m, &th.1, &th.2)) / (2.0 * h);
+            check(format!("albedo θ[{i}]"), ev.g_albedo[i], fd);
+        }
+        for i in [1, 3, 5, 14, 28] {
+            let (mut p, mut m) = (th.1.clone(), th.1.clone());
+            p[i] += h;
+            m[i] -= h;
+            let fd = (objective(&th.0, &p, &th.2) - objective(&th.0, &m, &th.2)) / (2.0 * h);
+            check(format!("thickness θ[{i}]"), ev.g_thickness[i], fd);
+        }
+        for i in 0..5 {
+            let (mut p, mut m) = (th.2.clone(), th.2.clone());
+            p[i] += h;
+            m[i] -= h;
+            let fd = (objective(&th.0, &th.1, &p) - objective(&th.0, &th.1, &m)) / (2.0 * h);
+            check(format!("global θ[{i}]"), ev.g_globals[i], fd);
+        }
+        assert!(ev.g_globals.iter().all(|g| *g != 0.0), "{:?}", ev.g_globals);
+    }
+}

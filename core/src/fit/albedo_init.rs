@@ -422,8 +422,16 @@ mod tests {
                 (tau_got / tau).ln().abs() < 0.25,
                 "c {c} τ {tau}: got τ {tau_got} (d_f {df}, d_b {db}, t {t})"
             );
-            assert!((m[0] - c).abs() < 0.05, "c {c} τ {tau}: front albedo {}", m[0]);
-            assert!((m[1] - c).abs() < 0.05, "c {c} τ {tau}: back albedo {}", m[1]);
+            assert!(
+                (m[0] - c).abs() < 0.05,
+                "c {c} τ {tau}: front albedo {}",
+                m[0]
+            );
+            assert!(
+                (m[1] - c).abs() < 0.05,
+                "c {c} τ {tau}: back albedo {}",
+                m[1]
+            );
         }
     }
 }

@@ -97,9 +97,9 @@ pub struct LayeredFitOptions {
 impl Default for LayeredFitOptions {
     fn default() -> Self {
         Self {
-            iterations: 300,
+            iterations: 200,
             samples: 2,
-            obs_per_texel: 16,
+            obs_per_texel: 8,
             lr_albedo: 0.05,
             lr_thickness: 0.05,
             lr_globals: 0.02,
@@ -107,7 +107,7 @@ impl Default for LayeredFitOptions {
             loss: LossKind::VarianceWeighted,
             tv_weight: 0.0,
             fit_globals: true,
-            globals_fraction: 0.2,
+            globals_fraction: 0.1,
             variance_samples: 8,
             variance_ema: 0.2,
             max_bounces: 32,
@@ -748,8 +748,12 @@ pub fn step(
     state.adam_albedo.learning_rate = opts.lr_albedo * decay;
     state.adam_thickness.learning_rate = opts.lr_thickness * decay;
     state.adam_globals.learning_rate = opts.lr_globals * decay;
-    state.adam_albedo.step(&mut state.theta_albedo, &ev.g_albedo);
-    state.adam_thickness.step(&mut state.theta_thickness, &ev.g_thickness);
+    state
+        .adam_albedo
+        .step(&mut state.theta_albedo, &ev.g_albedo);
+    state
+        .adam_thickness
+        .step(&mut state.theta_thickness, &ev.g_thickness);
     if opts.fit_globals {
         state
             .adam_globals
@@ -964,7 +968,15 @@ pub(crate) mod tests {
                 .iter_mut()
                 .enumerate()
             {
-                let f = crate::layered::eval(&lp, ob.wi(), ob.wo(), cfg, samples, 99, (k * 64 + n) as u64);
+                let f = crate::layered::eval(
+                    &lp,
+                    ob.wi(),
+                    ob.wo(),
+                    cfg,
+                    samples,
+                    99,
+                    (k * 64 + n) as u64,
+                );
                 for c in 0..3 {
                     ob.radiance[c] = (f.mean[c] * f64::from(ob.irradiance[c])) as f32;
                 }
@@ -1082,5 +1094,343 @@ pub(crate) mod tests {
             check(format!("global θ[{i}]"), ev.g_globals[i], fd);
         }
         assert!(ev.g_globals.iter().all(|g| *g != 0.0), "{:?}", ev.g_globals);
+    }
+
+    fn errors(fit: &[TexelParams], truth: &[TexelParams]) -> [f64; 4] {
+        // Relative RMS error per texture over the observed texels.
+        let mut e = [0.0; 4];
+        for (q, ek) in e.iter_mut().enumerate() {
+            let (mut num, mut den) = (0.0, 0.0);
+            for (a, b) in fit.iter().zip(truth) {
+                for c in 0..3 {
+                    num += (a[q][c] - b[q][c]).powi(2);
+                    den += b[q][c].powi(2);
+                }
+            }
+            *ek = (num / den).sqrt();
+        }
+        e
+    }
+
+    fn env(name: &str, default: f64) -> f64 {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    }
+
+    #[test]
+    fn fit_from_the_albedo_mapping_start_moves_toward_the_truth() {
+        let t0 = Instant::now();
+        let (o, truth, tg) = synthetic(16, 256);
+        eprintln!(
+            "{} texels, {} observations ({:.1}s)",
+            o.len(),
+            o.obs.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        let basic = fit_basic(
+            &o,
+            BasicGlobals::default(),
+            &BasicFitOptions::default(),
+            &Silent,
+        )
+        .unwrap();
+        let init_opts = InitOptions {
+            samples: 1500,
+            albedo_nodes: 12,
+            ..Default::default()
+        };
+        let init = albedo_mapping(&basic, &init_opts, &Silent).unwrap();
+        let e0 = errors(&init.texels, &truth);
+        eprintln!(
+            "start errors {e0:?}, globals {:?} ({:.1}s)",
+            init.globals,
+            t0.elapsed().as_secs_f64()
+        );
+        let opts = LayeredFitOptions {
+            iterations: std::env::var("LAMINA_TEST_ITERATIONS")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(120),
+            obs_per_texel: 0,
+            globals_fraction: 0.5,
+            lr_albedo: env("LRA", 0.05),
+            lr_thickness: env("LRT", 0.05),
+            lr_globals: env("LRG", 0.02),
+            lr_final: env("LRF", 0.1),
+            ..Default::default()
+        };
+        let t1 = Instant::now();
+        let fit = fit_layered(&o, &init, &opts, &Silent).unwrap();
+        let per_it = t1.elapsed().as_secs_f64() / opts.iterations as f64;
+        let e1 = errors(&fit.texels, &truth);
+        // The total optical thickness is well determined; its split between the two
+        // layers much less (front and back thickness trade off with each other and g).
+        let total = |v: &[TexelParams]| -> Vec<TexelParams> {
+            v.iter()
+                .map(|t| {
+                    let mut u = *t;
+                    for c in 0..3 {
+                        u[2][c] += u[3][c];
+                    }
+                    u
+                })
+                .collect()
+        };
+        let (t0, t1) = (
+            errors(&total(&init.texels), &total(&truth))[2],
+            errors(&total(&fit.texels), &total(&truth))[2],
+        );
+        let l = &fit.losses;
+        let head = l[..5].iter().sum::<f64>() / 5.0;
+        let tail = l[l.len() - 10..].iter().sum::<f64>() / 10.0;
+        eprintln!(
+            "end errors {e1:?}; total thickness {t0} → {t1}; globals {:?} vs truth {tg:?}; \
+             loss {head} → {tail}; {per_it:.3}s per iteration",
+            fit.globals
+        );
+        assert!(tail < 0.2 * head, "loss {head} → {tail}");
+        assert!(
+            e1[0] < 0.8 * e0[0],
+            "albedo_front error {} → {}",
+            e0[0],
+            e1[0]
+        );
+        assert!(
+            e1[1] < 0.8 * e0[1],
+            "albedo_back error {} → {}",
+            e0[1],
+            e1[1]
+        );
+        assert!(t1 < t0, "total thickness error {t0} → {t1}");
+        let (g, t) = (fit.globals, tg);
+        assert!((g.ior - t.ior).abs() < 0.03, "ior {} vs {}", g.ior, t.ior);
+        assert!(
+            (g.roughness_front - t.roughness_front).abs() < 0.03,
+            "roughness_front {} vs {}",
+            g.roughness_front,
+            t.roughness_front
+        );
+    }
+
+    #[test]
+    fn variance_weights_are_inverse_variances_of_the_rendered_value() {
+        // The table's weight of an observation is 1/Var of the rendered value F̂·E with
+        // `samples` paths, checked against the spread of independent renders.
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            samples: 2,
+            variance_samples: 40_000,
+            ..Default::default()
+        };
+        let state = start(&o, &init, &opts, &Silent).unwrap();
+        let cfg = opts.walk();
+        let k = 2;
+        let list = o.of(k);
+        let p = layered_params(&init.texels[k], &init.globals);
+        // Pairs where the Monte Carlo variance, not the floors, sets the weight.
+        let mut variance_dominated = 0;
+        for (j, ob) in list.iter().enumerate() {
+            let st = state.stats()[o.offsets[k] as usize + j];
+            let mut rng = Sampler::new(1234, j as u64);
+            for c in 0..3 {
+                let slab = Slab::new(&p.channel(c));
+                // Independent renders of `samples` paths each; also the single paths'
+                // moments, for the standard error of the variances.
+                let reps = 20_000;
+                let (mut renders, mut paths) = (Vec::with_capacity(reps), Vec::new());
+                let e = f64::from(ob.irradiance[c]);
+                for _ in 0..reps {
+                    let mut v = 0.0;
+                    for _ in 0..opts.samples {
+                        let x = walk::sample(
+                            &slab,
+                            &slab,
+                            ob.wi(),
+                            Query::Point { wo: ob.wo() },
+                            cfg,
+                            &mut rng,
+                        )[0] * e;
+                        v += x;
+                        paths.push(x);
+                    }
+                    renders.push(v / f64::from(opts.samples));
+                }
+                // Variance and the relative standard error of a variance estimate from n
+                // values, √((μ4/σ⁴ − 1)/n), with central moments.
+                let moments = |x: &[f64]| {
+                    let n = x.len() as f64;
+                    let m = x.iter().sum::<f64>() / n;
+                    let v = x.iter().map(|a| (a - m).powi(2)).sum::<f64>() / n;
+                    let k = x.iter().map(|a| (a - m).powi(4)).sum::<f64>() / n / (v * v);
+                    (m, v, k)
+                };
+                let (mean, var, kurt) = moments(&renders);
+                let (_, _, kurt1) = moments(&paths);
+                let se_emp = ((kurt - 1.0) / reps as f64).sqrt();
+                let se_tab = ((kurt1 - 1.0) / f64::from(opts.variance_samples)).sqrt();
+                let tol = 4.5 * (se_emp * se_emp + se_tab * se_tab).sqrt();
+                let w = weight(
+                    LossKind::VarianceWeighted,
+                    &st,
+                    ob,
+                    c,
+                    opts.samples,
+                    state.scale,
+                );
+                // LossKind::weight's floors: (1e-2 · pred)² and (1e-3 · scale)².
+                let floors = (1e-2 * mean).powi(2) + (1e-3 * state.scale).powi(2);
+                let ratio = w * (var + floors);
+                assert!(
+                    (ratio - 1.0).abs() < tol,
+                    "observation {j} channel {c}: weight × variance = {ratio} ± {tol} (var {var})"
+                );
+                assert!(tol < 0.3, "tolerance {tol}");
+                if floors < 0.05 * var {
+                    variance_dominated += 1;
+                }
+                // The other losses ignore the variance.
+                assert_eq!(
+                    weight(LossKind::L2, &st, ob, c, opts.samples, state.scale),
+                    1.0
+                );
+            }
+        }
+        assert!(
+            variance_dominated >= 3 * list.len() / 2,
+            "{variance_dominated}"
+        );
+    }
+
+    #[test]
+    fn state_round_trips_through_serde_and_resumes() {
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            iterations: 6,
+            variance_samples: 16,
+            ..Default::default()
+        };
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        for _ in 0..3 {
+            step(&mut state, &o, &opts, &Silent).unwrap();
+        }
+        let json = serde_json::to_string(&state).unwrap();
+        let mut back: LayeredState = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.iteration, 3);
+        assert_eq!(back.fit(), state.fit());
+        // The table is re-measured on the first step after loading.
+        assert!(back.stats().is_empty());
+        let fit = resume(&mut back, &o, &opts, &Silent).unwrap();
+        assert_eq!(back.iteration, 6);
+        assert_eq!(fit.losses.len(), 6);
+        assert_eq!(back.stats().len(), o.obs.len());
+        // A state made for other observations is refused.
+        let (mut o2, _) = tiny();
+        o2.obs.pop();
+        *o2.offsets.last_mut().unwrap() -= 1;
+        assert!(step(&mut back, &o2, &opts, &Silent).is_err());
+        // So are impossible settings.
+        let bad = LayeredFitOptions { samples: 1, ..opts };
+        assert!(start(&o, &init, &bad, &Silent).is_err());
+    }
+
+    #[test]
+    fn material_fills_unobserved_texels_from_the_nearest_observed() {
+        let (o, init) = tiny();
+        let fit = LayeredFit {
+            globals: init.globals,
+            texels: init.texels.clone(),
+            losses: vec![],
+        };
+        let mut mask = GrayImage::new(3, 2);
+        for &t in &o.texels {
+            mask.data[t as usize] = 255;
+        }
+        let plane = ObjectPlane {
+            min: [-10.0, -10.0],
+            max: [10.0, 10.0],
+        };
+        let m = fit
+            .to_material(
+                &o,
+                plane,
+                &FloatImage::new(3, 2),
+                &mask,
+                serde_json::Value::Null,
+            )
+            .unwrap();
+        for (k, &t) in o.texels.iter().enumerate() {
+            let (i, j) = (t as usize % 3, t as usize / 3);
+            let lp = m.layered_at(i, j);
+            let want = fit.params(k);
+            for c in 0..3 {
+                assert!((lp.albedo_front[c] - want.albedo_front[c]).abs() < 1e-6);
+                assert!((lp.thickness_back[c] - want.thickness_back[c]).abs() < 1e-5);
+            }
+            assert_eq!(lp.ior, want.ior);
+        }
+        // Texel (1, 1) is unobserved: its 4-neighbours are (0, 1), (2, 1), (1, 0); the
+        // breadth-first fill gives it the first of them reached.
+        let filled = m.layered_at(1, 1);
+        assert!(o.texels.len() == 5 && filled.validate().is_ok());
+        let candidates =
+            [3usize, 5, 1].map(|t| o.texels.iter().position(|&x| x as usize == t).unwrap());
+        assert!(candidates
+            .iter()
+            .any(|&k| fit.texels[k][0][0] as f32 == filled.albedo_front[0] as f32));
+        assert!(crate::render::Scene::new(&m).is_ok());
+    }
+
+    #[test]
+    #[ignore = "timing: run with --ignored --nocapture"]
+    fn walk_costs() {
+        let p = ChannelParams {
+            albedo: [0.6, 0.85],
+            thickness: [1.2, 1.3],
+            g: [0.3, 0.2],
+            roughness: [0.2, 0.45],
+            ior: 1.45,
+        };
+        let cfg = WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: 32,
+        };
+        let wi = crate::math::V3::new(0.3, 0.1, 0.948).normalize();
+        let n = 200_000;
+        for wo in [
+            crate::math::V3::new(-0.2, 0.3, 0.933).normalize(),
+            crate::math::V3::new(-0.2, 0.3, -0.933).normalize(),
+        ] {
+            let s0 = Slab::new(&p);
+            let t = Instant::now();
+            let mut rng = Sampler::new(1, 1);
+            let mut acc = 0.0;
+            for _ in 0..n {
+                acc += walk::sample(&s0, &s0, wi, Query::Point { wo }, cfg, &mut rng)[0];
+            }
+            let f = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+            let st = Slab::new(&<TexDual as Parts>::seed(&p));
+            let t = Instant::now();
+            let mut acc2 = TexDual::cst(0.0);
+            for _ in 0..n {
+                acc2 += walk::sample(&st, &s0, wi, Query::Point { wo }, cfg, &mut rng)[0];
+            }
+            let td = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+            let sf = Slab::new(&p.seeded());
+            let t = Instant::now();
+            let mut acc3 = Dual::<9>::cst(0.0);
+            for _ in 0..n {
+                acc3 += walk::sample(&sf, &s0, wi, Query::Point { wo }, cfg, &mut rng)[0];
+            }
+            let fd = t.elapsed().as_secs_f64() / n as f64 * 1e6;
+            eprintln!("wo.z {:.2}: f64 {f:.2} µs, TexDual {td:.2} µs, Dual<9> {fd:.2} µs per path ({acc} {} {})", wo.z, acc2.0.v, acc3.v);
+        }
+        let m = crate::examples::make("example:leaf", ModelKind::Layered, 256, 3).unwrap();
+        let set = m.mask.data.iter().filter(|v| **v >= 128).count();
+        eprintln!(
+            "256: {}x{} texture, {set} texels in the mask",
+            m.width, m.height
+        );
     }
 }

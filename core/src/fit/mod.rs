@@ -21,9 +21,10 @@ pub mod basic;
 pub mod layered;
 pub mod loss;
 pub mod obs;
-pub mod texdual;
+pub mod sensitivity;
 #[cfg(test)]
 mod testkit;
+pub mod texdual;
 
 /// Why a fit could not run.
 #[derive(Debug, thiserror::Error)]

@@ -21,14 +21,18 @@ pub mod sparse;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 pub mod adam;
+pub mod albedo_init;
 pub mod basic;
 pub mod colormap;
+pub mod layered;
 pub mod loss;
 pub mod obs;
 pub mod pipeline;
 pub mod refine;
+pub mod sensitivity;
 #[cfg(test)]
 mod testkit;
+pub mod texdual;
 
 /// Why a fit could not run.
 #[derive(Debug, thiserror::Error)]

@@ -77,6 +77,21 @@ pub fn srgb_to_linear(v: f64) -> f64 {
     }
 }
 
+/// The sRGB opto-electronic transfer function, the inverse of [`srgb_to_linear`]:
+/// linear [0, 1] → encoded (values outside [0, 1] are clamped).
+pub fn linear_to_srgb(v: f64) -> f64 {
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
 /// The 24 patches of the X-Rite ColorChecker Classic, row by row from "dark skin" (top
 /// left, with the chart's dark-to-light neutral row at the bottom), as 8-bit sRGB under
 /// D65 — X-Rite's published values for charts made after November 2014.

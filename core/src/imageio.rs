@@ -328,6 +328,16 @@ pub fn encode_png_rgb8(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8
     encode_png(width, height, rgb, image::ExtendedColorType::Rgb8)
 }
 
+/// Encodes 8-bit gray-with-alpha pixels (`width × height × 2` bytes, row-major) as PNG,
+/// e.g. a glTF texture read from its alpha channel.
+pub fn encode_png_gray_alpha8(
+    width: usize,
+    height: usize,
+    la: &[u8],
+) -> Result<Vec<u8>, CodecError> {
+    encode_png(width, height, la, image::ExtendedColorType::La8)
+}
+
 fn encode_png(
     width: usize,
     height: usize,
@@ -336,11 +346,7 @@ fn encode_png(
 ) -> Result<Vec<u8>, CodecError> {
     use image::ImageEncoder;
     check_size(width, height)?;
-    let channels = if color == image::ExtendedColorType::Rgb8 {
-        3
-    } else {
-        1
-    };
+    let channels = usize::from(color.channel_count());
     if data.len() != width * height * channels {
         return Err(CodecError::Png(format!(
             "buffer holds {} bytes, expected {width}×{height}×{channels}",

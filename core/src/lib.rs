@@ -13,6 +13,7 @@ pub mod bundle;
 pub mod calib;
 pub mod color;
 pub mod examples;
+pub mod export;
 pub mod fit;
 pub mod geometry;
 pub mod hdr;

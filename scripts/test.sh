@@ -32,3 +32,6 @@ cargo run -q -p lamina-native --profile test --locked -- simulate --material exa
   --truth "$sim/paper.laminamat"
 (cd www && LAMINA_DEMO_REF="$ref" LAMINA_SIM_BUNDLE="$sim/sim.lamina" LAMINA_SIM_TRUTH="$sim/truth.laminamat" \
   LAMINA_OTHER_MAT="$sim/paper.laminamat" node --test e2e/)
+echo "== glTF export of the simulated truth, checked by the Khronos glTF validator"
+cargo run -q -p lamina-native --profile test --locked -- export "$sim/truth.laminamat" --gltf "$sim/truth.glb" --table-nodes 4
+(cd www && LAMINA_GLB="$sim/truth.glb" node --test e2e/gltf.test.mjs)

@@ -41,6 +41,8 @@ enum Command {
     Calibrate(cmd::calibrate::Args),
     /// Foreground masks from a back-lit capture, as editable PNGs.
     Mask(cmd::mask::Args),
+    /// A material as a binary glTF 2.0 (`--gltf OUT.glb`): mesh, textures, diffuse transmission.
+    Export(cmd::export::Args),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +57,7 @@ fn main() -> ExitCode {
         Command::Process(a) => cmd::process::run(a),
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Mask(a) => cmd::mask::run(a),
+        Command::Export(a) => cmd::export::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

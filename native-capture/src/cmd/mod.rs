@@ -5,6 +5,7 @@ pub mod bsdf;
 pub mod calibrate;
 pub mod capture;
 pub mod common;
+pub mod export;
 pub mod mask;
 pub mod process;
 pub mod render;

@@ -91,6 +91,12 @@ pub enum ExportError {
         width: usize,
         height: usize,
     },
+    #[error("the material's global `{name}` is {value}: {reason}")]
+    BadGlobal {
+        name: String,
+        value: f64,
+        reason: &'static str,
+    },
     #[error("the material is {width}×{height} texels; a mesh needs at least 2×2")]
     TooSmall { width: usize, height: usize },
     #[error("max_side is {0}; it must be at least 2")]
@@ -101,6 +107,8 @@ pub enum ExportError {
     TooLarge,
     #[error("encoding the {texture} texture: {error}")]
     Png { texture: String, error: CodecError },
+    #[error("writing the glTF JSON: {0}")]
+    Json(String),
     #[error("not a GLB file: {0}")]
     NotGlb(String),
 }
@@ -267,8 +275,23 @@ fn check_material(m: &Material) -> Result<(), ExportError> {
         return Err(mismatch("mask", m.mask.width, m.mask.height));
     }
     for name in m.model.global_names() {
-        if !m.globals.contains_key(*name) {
-            return Err(ExportError::MissingGlobal(name.to_string()));
+        let v = *m
+            .globals
+            .get(*name)
+            .ok_or_else(|| ExportError::MissingGlobal(name.to_string()))?;
+        let bad = |reason| ExportError::BadGlobal {
+            name: name.to_string(),
+            value: v,
+            reason,
+        };
+        if !v.is_finite() {
+            return Err(bad("not a finite number"));
+        }
+        if *name == "ior" && v < 1.0 {
+            return Err(bad("an index of refraction must be at least 1"));
+        }
+        if name.starts_with("roughness") && v <= 0.0 {
+            return Err(bad("a GGX alpha must be positive"));
         }
     }
     Ok(())
@@ -615,8 +638,7 @@ fn assemble(mesh: &Mesh, images: &[(&str, Vec<u8>)], info: &Info) -> Result<Vec<
         "bufferViews": bin.views,
         "buffers": [{ "byteLength": bin.data.len() }],
     });
-    let mut json_bytes =
-        serde_json::to_vec(&doc).map_err(|e| ExportError::NotGlb(e.to_string()))?;
+    let mut json_bytes = serde_json::to_vec(&doc).map_err(|e| ExportError::Json(e.to_string()))?;
     while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
@@ -918,6 +940,12 @@ mod tests {
         let mut empty = m.clone();
         empty.mask.data.iter_mut().for_each(|v| *v = 0);
         assert_eq!(material_to_glb(&empty, &opts), Err(ExportError::EmptyMesh));
+        let mut nan = m.clone();
+        nan.globals.insert("ior".into(), f64::NAN);
+        assert!(matches!(
+            material_to_glb(&nan, &opts),
+            Err(ExportError::BadGlobal { .. })
+        ));
         m.textures.remove("transmission");
         assert_eq!(
             material_to_glb(&m, &opts),

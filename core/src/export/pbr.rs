@@ -159,13 +159,12 @@ const R0_SAMPLE_FACTOR: u64 = 16;
 
 /// The axes of the table: `−ln(1 − albedo_front)`, `−ln(1 − albedo_back)`,
 /// `ln(thickness_front)`, `ln(thickness_back)`.
+/// Albedos are clamped to `[0, 1 − 10⁻⁶]` and thicknesses to `≥ 10⁻⁹` so that the axes
+/// stay finite.
 fn to_axes(albedo: [f64; 2], thickness: [f64; 2]) -> [f64; 4] {
-    [
-        -(1.0 - albedo[0]).ln(),
-        -(1.0 - albedo[1]).ln(),
-        thickness[0].ln(),
-        thickness[1].ln(),
-    ]
+    let a = albedo.map(|a| -(1.0 - a.clamp(0.0, 1.0 - 1e-6)).ln());
+    let t = thickness.map(|t| t.max(1e-9).ln());
+    [a[0], a[1], t[0], t[1]]
 }
 
 fn from_axes(x: [f64; 4]) -> ([f64; 2], [f64; 2]) {

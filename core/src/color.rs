@@ -315,6 +315,17 @@ mod tests {
     use super::*;
     use crate::math::Sampler;
 
+    #[test]
+    fn srgb_transfer_functions_are_inverse() {
+        for k in 0..=1000 {
+            let v = k as f64 / 1000.0;
+            assert!((srgb_to_linear(linear_to_srgb(v)) - v).abs() < 1e-12, "{v}");
+        }
+        assert_eq!(linear_to_srgb(-1.0), 0.0);
+        assert_eq!(linear_to_srgb(2.0), 1.0);
+        assert!((linear_to_srgb(0.5) - 0.735_356_983).abs() < 1e-6);
+    }
+
     fn mat_mul_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
         [0, 1, 2].map(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
     }

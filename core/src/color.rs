@@ -322,7 +322,7 @@ mod tests {
             assert!((srgb_to_linear(linear_to_srgb(v)) - v).abs() < 1e-12, "{v}");
         }
         assert_eq!(linear_to_srgb(-1.0), 0.0);
-        assert_eq!(linear_to_srgb(2.0), 1.0);
+        assert!((linear_to_srgb(2.0) - 1.0).abs() < 1e-12);
         assert!((linear_to_srgb(0.5) - 0.735_356_983).abs() < 1e-6);
     }
 

@@ -77,6 +77,21 @@ pub fn srgb_to_linear(v: f64) -> f64 {
     }
 }
 
+/// The sRGB opto-electronic transfer function, the inverse of [`srgb_to_linear`]:
+/// linear [0, 1] → encoded (values outside [0, 1] are clamped).
+pub fn linear_to_srgb(v: f64) -> f64 {
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    if v <= 0.003_130_8 {
+        12.92 * v
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
 /// The 24 patches of the X-Rite ColorChecker Classic, row by row from "dark skin" (top
 /// left, with the chart's dark-to-light neutral row at the bottom), as 8-bit sRGB under
 /// D65 — X-Rite's published values for charts made after November 2014.
@@ -299,6 +314,17 @@ pub fn sample_bilinear(img: &RgbImage, x: f64, y: f64) -> Option<[f32; 3]> {
 mod tests {
     use super::*;
     use crate::math::Sampler;
+
+    #[test]
+    fn srgb_transfer_functions_are_inverse() {
+        for k in 0..=1000 {
+            let v = k as f64 / 1000.0;
+            assert!((srgb_to_linear(linear_to_srgb(v)) - v).abs() < 1e-12, "{v}");
+        }
+        assert_eq!(linear_to_srgb(-1.0), 0.0);
+        assert!((linear_to_srgb(2.0) - 1.0).abs() < 1e-12);
+        assert!((linear_to_srgb(0.5) - 0.735_356_983).abs() < 1e-6);
+    }
 
     fn mat_mul_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
         [0, 1, 2].map(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])

@@ -1171,8 +1171,9 @@ pub(crate) mod tests {
             v.iter()
                 .map(|t| {
                     let mut u = *t;
-                    for c in 0..3 {
-                        u[2][c] += u[3][c];
+                    let back = u[3];
+                    for (a, b) in u[2].iter_mut().zip(back) {
+                        *a += b;
                     }
                     u
                 })
@@ -1431,6 +1432,54 @@ pub(crate) mod tests {
         eprintln!(
             "256: {}x{} texture, {set} texels in the mask",
             m.width, m.height
+        );
+    }
+
+    #[test]
+    #[ignore = "timing: run with --ignored --nocapture"]
+    fn full_size_step_time() {
+        // The small synthetic problem's observations tiled to example:leaf's texel count
+        // at 256² (21 975 texels in the mask), default options.
+        let (small, truth, tg) = synthetic(16, 16);
+        let n = 21_975;
+        let mut o = Observations {
+            width: 233,
+            height: 256,
+            offsets: vec![0],
+            ..Default::default()
+        };
+        let mut texels = Vec::new();
+        for t in 0..n {
+            let k = t % small.len();
+            o.texels.push(t as u32);
+            o.obs.extend_from_slice(small.of(k));
+            o.offsets.push(o.obs.len() as u32);
+            texels.push(truth[k]);
+        }
+        let init = LayeredStart {
+            globals: tg,
+            texels,
+        };
+        let opts = LayeredFitOptions::default();
+        let t0 = Instant::now();
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        let ts = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let steps = 3;
+        for _ in 0..steps {
+            step(&mut state, &o, &opts, &Silent).unwrap();
+        }
+        let per = t1.elapsed().as_secs_f64() / steps as f64;
+        eprintln!(
+            "{n} texels, {} observations ({:.1} per texel); start (variance table, {} paths) {ts:.1}s; \
+             {per:.2}s per iteration ({} obs per texel, {} samples, globals fraction {}), {} threads",
+            o.obs.len(),
+            o.obs.len() as f64 / n as f64,
+            opts.variance_samples,
+            opts.obs_per_texel,
+            opts.samples,
+            opts.globals_fraction,
+            std::thread::available_parallelism().map_or(1, |n| n.get())
         );
     }
 }

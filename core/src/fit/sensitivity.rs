@@ -102,6 +102,7 @@ struct Row {
 
 /// Solve `H x = b` for a symmetric positive semi-definite `H` (Cholesky with a tiny
 /// relative ridge for parameters the data do not constrain).
+#[allow(clippy::needless_range_loop)] // dense linear algebra reads best indexed
 fn cholesky(h: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, FitError> {
     let n = h.len();
     let trace = (0..n).map(|i| h[i][i]).sum::<f64>().max(1e-300);
@@ -130,6 +131,7 @@ fn cholesky(h: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, FitError> {
     Ok(l)
 }
 
+#[allow(clippy::needless_range_loop)] // dense linear algebra reads best indexed
 fn solve(l: &[Vec<f64>], b: &[f64]) -> Vec<f64> {
     let n = l.len();
     let mut y = b.to_vec();
@@ -149,6 +151,7 @@ fn solve(l: &[Vec<f64>], b: &[f64]) -> Vec<f64> {
 }
 
 /// The sensitivities from residual rows, `group_of[p]` the group of parameter `p`.
+#[allow(clippy::needless_range_loop)] // dense linear algebra reads best indexed
 fn from_rows(
     rows: &[Row],
     groups: &[&str],
@@ -367,6 +370,7 @@ mod tests {
     use crate::material::ModelKind;
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn sensitivities_are_derivatives_of_the_weighted_least_squares_solution() {
         // A linear model y = A θ: the solution (Aᵀ W A)⁻¹ Aᵀ W y is differentiated
         // numerically in each capture's pixels and compared with `from_rows`.
@@ -460,5 +464,37 @@ mod tests {
             assert!(s.values.iter().all(|r| r.iter().any(|v| *v > 0.0)));
             eprintln!("{}: imbalance per group {:?}", loss.name(), s.imbalance());
         }
+    }
+
+    #[test]
+    fn layered_sensitivities_at_the_true_solution() {
+        let (o, truth, globals) = crate::fit::layered::tests::synthetic(16, 64);
+        let fit = LayeredFit {
+            globals,
+            texels: truth,
+            losses: vec![],
+        };
+        let opts = SensitivityOptions {
+            samples: 16,
+            weight_samples: 8,
+            max_texels: 30,
+            ..Default::default()
+        };
+        for loss in LossKind::ALL {
+            let s = sensitivity_layered(&o, &fit, loss, &opts).unwrap();
+            assert_eq!(s.groups.len(), 9);
+            assert!(s
+                .values
+                .iter()
+                .flatten()
+                .all(|v| v.is_finite() && *v >= 0.0));
+            assert!(s.values.iter().all(|r| r.iter().any(|v| *v > 0.0)));
+            eprintln!("{}: imbalance per group {:?}", loss.name(), s.imbalance());
+        }
+        let bad = LayeredFit {
+            texels: vec![],
+            ..fit
+        };
+        assert!(sensitivity_layered(&o, &bad, LossKind::L2, &opts).is_err());
     }
 }

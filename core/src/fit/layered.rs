@@ -42,6 +42,12 @@
 //! carries the nine-parameter derivatives that the globals need (rescaled by its
 //! inverse). Texels run in parallel ([`crate::par`]).
 //!
+//! Measured (test profile, this 2-core machine while shared, load ≈ 4): one path costs
+//! ≈ 1.0 µs as `f64`, 1.65 µs with [`TexDual`], 4 µs with the nine-parameter dual; at
+//! `example:leaf`'s 256² size (21 975 texels, 44 observations each, 0.97 M observations)
+//! the defaults take 2.0 s per step and 26 s for the initial variance table
+//! (`full_size_step_time`, an ignored test); unloaded, about half.
+//!
 //! Total variation (isotropic, smoothed: [`total_variation`]) on each texture channel —
 //! the albedos and the *log* thicknesses (thickness varies over decades) — couples
 //! neighbouring texels, with weight `tv_weight / texels` so that it does not grow with
@@ -1112,13 +1118,6 @@ pub(crate) mod tests {
         e
     }
 
-    fn env(name: &str, default: f64) -> f64 {
-        std::env::var(name)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(default)
-    }
-
     #[test]
     fn fit_from_the_albedo_mapping_start_moves_toward_the_truth() {
         let t0 = Instant::now();
@@ -1149,16 +1148,11 @@ pub(crate) mod tests {
             t0.elapsed().as_secs_f64()
         );
         let opts = LayeredFitOptions {
-            iterations: std::env::var("LAMINA_TEST_ITERATIONS")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(120),
+            iterations: 120,
+            // Every observation each step, half the texels carrying the globals'
+            // derivatives: a small problem converges in fewer, dearer steps.
             obs_per_texel: 0,
             globals_fraction: 0.5,
-            lr_albedo: env("LRA", 0.05),
-            lr_thickness: env("LRT", 0.05),
-            lr_globals: env("LRG", 0.02),
-            lr_final: env("LRF", 0.1),
             ..Default::default()
         };
         let t1 = Instant::now();

@@ -330,7 +330,8 @@ struct TexelGrad {
     loss: f64,
     /// `Σ w y²` over all its observations.
     norm: f64,
-    /// d loss / d physical parameter, index `4·param... `: `[param · 3 + channel]`.
+    /// d loss / d physical parameter, at `[3 · parameter + channel]` (parameters in
+    /// `TexelParams` order).
     grad: [f64; 12],
     /// d loss / d globals (physical, `LayeredGlobals` order), rescaled for the fraction.
     glob: [f64; 5],

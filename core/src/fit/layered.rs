@@ -42,6 +42,12 @@
 //! carries the nine-parameter derivatives that the globals need (rescaled by its
 //! inverse). Texels run in parallel ([`crate::par`]).
 //!
+//! Measured (test profile, this 2-core machine while shared, load ≈ 4): one path costs
+//! ≈ 1.0 µs as `f64`, 1.65 µs with [`TexDual`], 4 µs with the nine-parameter dual; at
+//! `example:leaf`'s 256² size (21 975 texels, 44 observations each, 0.97 M observations)
+//! the defaults take 2.0 s per step and 26 s for the initial variance table
+//! (`full_size_step_time`, an ignored test); unloaded, about half.
+//!
 //! Total variation (isotropic, smoothed: [`total_variation`]) on each texture channel —
 //! the albedos and the *log* thicknesses (thickness varies over decades) — couples
 //! neighbouring texels, with weight `tv_weight / texels` so that it does not grow with
@@ -324,7 +330,8 @@ struct TexelGrad {
     loss: f64,
     /// `Σ w y²` over all its observations.
     norm: f64,
-    /// d loss / d physical parameter, index `4·param... `: `[param · 3 + channel]`.
+    /// d loss / d physical parameter, at `[3 · parameter + channel]` (parameters in
+    /// `TexelParams` order).
     grad: [f64; 12],
     /// d loss / d globals (physical, `LayeredGlobals` order), rescaled for the fraction.
     glob: [f64; 5],
@@ -1112,13 +1119,6 @@ pub(crate) mod tests {
         e
     }
 
-    fn env(name: &str, default: f64) -> f64 {
-        std::env::var(name)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(default)
-    }
-
     #[test]
     fn fit_from_the_albedo_mapping_start_moves_toward_the_truth() {
         let t0 = Instant::now();
@@ -1149,16 +1149,11 @@ pub(crate) mod tests {
             t0.elapsed().as_secs_f64()
         );
         let opts = LayeredFitOptions {
-            iterations: std::env::var("LAMINA_TEST_ITERATIONS")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(120),
+            iterations: 120,
+            // Every observation each step, half the texels carrying the globals'
+            // derivatives: a small problem converges in fewer, dearer steps.
             obs_per_texel: 0,
             globals_fraction: 0.5,
-            lr_albedo: env("LRA", 0.05),
-            lr_thickness: env("LRT", 0.05),
-            lr_globals: env("LRG", 0.02),
-            lr_final: env("LRF", 0.1),
             ..Default::default()
         };
         let t1 = Instant::now();
@@ -1171,8 +1166,9 @@ pub(crate) mod tests {
             v.iter()
                 .map(|t| {
                     let mut u = *t;
-                    for c in 0..3 {
-                        u[2][c] += u[3][c];
+                    let back = u[3];
+                    for (a, b) in u[2].iter_mut().zip(back) {
+                        *a += b;
                     }
                     u
                 })
@@ -1431,6 +1427,54 @@ pub(crate) mod tests {
         eprintln!(
             "256: {}x{} texture, {set} texels in the mask",
             m.width, m.height
+        );
+    }
+
+    #[test]
+    #[ignore = "timing: run with --ignored --nocapture"]
+    fn full_size_step_time() {
+        // The small synthetic problem's observations tiled to example:leaf's texel count
+        // at 256² (21 975 texels in the mask), default options.
+        let (small, truth, tg) = synthetic(16, 16);
+        let n = 21_975;
+        let mut o = Observations {
+            width: 233,
+            height: 256,
+            offsets: vec![0],
+            ..Default::default()
+        };
+        let mut texels = Vec::new();
+        for t in 0..n {
+            let k = t % small.len();
+            o.texels.push(t as u32);
+            o.obs.extend_from_slice(small.of(k));
+            o.offsets.push(o.obs.len() as u32);
+            texels.push(truth[k]);
+        }
+        let init = LayeredStart {
+            globals: tg,
+            texels,
+        };
+        let opts = LayeredFitOptions::default();
+        let t0 = Instant::now();
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        let ts = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let steps = 3;
+        for _ in 0..steps {
+            step(&mut state, &o, &opts, &Silent).unwrap();
+        }
+        let per = t1.elapsed().as_secs_f64() / steps as f64;
+        eprintln!(
+            "{n} texels, {} observations ({:.1} per texel); start (variance table, {} paths) {ts:.1}s; \
+             {per:.2}s per iteration ({} obs per texel, {} samples, globals fraction {}), {} threads",
+            o.obs.len(),
+            o.obs.len() as f64 / n as f64,
+            opts.variance_samples,
+            opts.obs_per_texel,
+            opts.samples,
+            opts.globals_fraction,
+            std::thread::available_parallelism().map_or(1, |n| n.get())
         );
     }
 }

@@ -148,10 +148,12 @@ pub fn initial_geometry(
         let cam = Camera::from_spec(spec)?;
         let mask = match masks.get(&spec.id) {
             Some(m) => m,
-            None if spec.side == Side::Front => return Err(FitError::Bundle(format!(
+            None if spec.side == Side::Front => {
+                return Err(FitError::Bundle(format!(
                 "no mask for front camera `{}` (the initial geometry needs one per front camera)",
                 spec.id
-            ))),
+            )))
+            }
             None => continue,
         };
         if (mask.width, mask.height) != (cam.width as usize, cam.height as usize)

@@ -75,7 +75,8 @@ pub struct InitOptions {
     pub outlier_radius_mm: f64,
     /// Smallest height deviation (mm) from the neighbours' median that makes an outlier.
     pub outlier_mm: f64,
-    /// Weight of an edge texel's height constraint against the Laplacian's unit edges.
+    /// Weight of an edge texel's height constraint against the Laplacian's unit edges
+    /// (1: the edge heights are smoothed a little along the outline; large: pinned).
     pub edge_weight: f64,
     /// Fewest 3-D edge points (after outlier removal) accepted.
     pub min_edge_points: usize,
@@ -92,7 +93,7 @@ impl Default for InitOptions {
             min_sensitivity_px_per_mm: 0.25,
             outlier_radius_mm: 3.0,
             outlier_mm: 1.0,
-            edge_weight: 10.0,
+            edge_weight: 1.0,
             min_edge_points: 20,
         }
     }
@@ -907,7 +908,7 @@ mod tests {
         let rmse = metrics::height_rmse_mm(&g.height_mm, &m.height_mm, &m.mask);
         let iou = metrics::iou(&g.mask, &m.mask);
         eprintln!("harmonic sheet: Hausdorff {hd:.3} mm, RMSE {rmse:.3} mm, IoU {iou:.4}");
-        assert!(rmse < 0.3 && hd < 1.0, "{rmse} {hd}");
+        assert!(rmse < 0.15 && hd < 0.7, "{rmse} {hd}");
         assert!(iou >= 0.98, "{iou}");
     }
 

@@ -844,7 +844,7 @@ mod tests {
         let rim_flat = metrics::height_rmse_mm(&flat, &m.height_mm, &rim);
         eprintln!("at the rim: RMSE {rim_rmse:.3} mm (flat {rim_flat:.3})");
         assert!(
-            rim_rmse < 0.5 && rim_rmse < 0.3 * rim_flat,
+            rim_rmse < 0.35 && rim_rmse < 0.3 * rim_flat,
             "{rim_rmse} vs {rim_flat}"
         );
 

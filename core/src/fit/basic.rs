@@ -416,9 +416,9 @@ mod tests {
                 }
                 let (i, j) = (tex as usize % o.width, tex as usize / o.width);
                 let truth = p.truth.textures[*name].get(i, j);
-                for c in 0..3 {
-                    num += (fit.albedos[k][l][c] - f64::from(truth[c])).powi(2);
-                    den += f64::from(truth[c]).powi(2);
+                for (a, t) in fit.albedos[k][l].iter().zip(truth) {
+                    num += (a - f64::from(t)).powi(2);
+                    den += f64::from(t).powi(2);
                 }
             }
             let rel = (num / den).sqrt();

@@ -13,8 +13,7 @@
 //!   variance is that of the estimator (the layered phase measures it); for the basic
 //!   model, evaluated exactly here, the variance of the paper's path-traced render of it
 //!   is taken as relative, `Var ∝ pred²`, so `w = 1 / (pred² + floor²)` — a relative ℓ2,
-//!   with a floor (`0.02 s`, about the cameras' read noise) that keeps black
-//!   pixels from dominating.
+//!   with a floor (`1e-3 s`) that keeps black pixels from dominating.
 //!
 //! Texture regularisers: total variation (the isotropic, smoothed form
 //! `Σ √(|∇x|² + ε²)`) and range losses (quadratic penalties outside physical bounds).
@@ -57,7 +56,7 @@ impl LossKind {
                 s * s / (p + s).powi(4)
             }
             LossKind::VarianceWeighted => {
-                let floor = 2e-2 * s;
+                let floor = 1e-3 * s;
                 let var = match variance {
                     Some(v) => v.max(0.0) + (1e-2 * pred).powi(2),
                     None => pred * pred,

@@ -193,6 +193,65 @@ pub fn sample_bilinear(img: &RgbImage, p: DVec2) -> Option<[f32; 3]> {
     }))
 }
 
+/// [`sample_bilinear`] in double precision (for finite differences of the sample point).
+pub fn sample_bilinear_f64(img: &RgbImage, p: DVec2) -> Option<[f64; 3]> {
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    if x0 < 0.0
+        || y0 < 0.0
+        || x0 + 1.0 > (img.width - 1) as f64
+        || y0 + 1.0 > (img.height - 1) as f64
+    {
+        return None;
+    }
+    let (ix, iy) = (x0 as usize, y0 as usize);
+    let (a, b) = (p.x - x0, p.y - y0);
+    let g = |x: usize, y: usize| img.get(x, y).map(f64::from);
+    let (p00, p10, p01, p11) = (g(ix, iy), g(ix + 1, iy), g(ix, iy + 1), g(ix + 1, iy + 1));
+    Some([0, 1, 2].map(|c| {
+        (1.0 - b) * ((1.0 - a) * p00[c] + a * p10[c]) + b * ((1.0 - a) * p01[c] + a * p11[c])
+    }))
+}
+
+/// An observation in double precision (see [`Obs`]): what finite differences of the
+/// geometry need, where `f32` rounding would swamp the differences.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObsF64 {
+    pub wi: V3<f64>,
+    pub wo: V3<f64>,
+    pub irradiance: [f64; 3],
+    pub radiance: [f64; 3],
+}
+
+impl ObsF64 {
+    /// Which albedo it involves (as [`super::basic::lobe_of`]).
+    pub fn lobe(&self) -> usize {
+        match (self.wi.z > 0.0, self.wo.z > 0.0) {
+            (true, true) => 0,
+            (false, false) => 1,
+            _ => 2,
+        }
+    }
+}
+
+/// [`observe_at`] in double precision.
+pub fn observe_at_f64(
+    light: &LightSpec,
+    image: &RgbImage,
+    x: DVec3,
+    n: DVec3,
+    wo: DVec3,
+    px: DVec2,
+) -> Option<ObsF64> {
+    let (e, wi) = irradiance(light, x, n)?;
+    let radiance = sample_bilinear_f64(image, px)?;
+    Some(ObsF64 {
+        wi: to_local(n, wi),
+        wo: to_local(n, wo),
+        irradiance: e,
+        radiance,
+    })
+}
+
 /// Whether every pixel within `margin` of the 2×2 bilinear neighbourhood of `p` is set in
 /// `mask` (≥ 128).
 pub fn mask_interior(mask: &GrayImage, p: DVec2, margin: usize) -> bool {
@@ -408,9 +467,9 @@ mod tests {
             let texel = crate::bsdf::basic::BasicTexel::from_params(&p.truth.basic_at(i, j));
             for ob in o.of(k) {
                 let f = model.eval(&texel, ob.wi(), ob.wo());
-                for c in 0..3 {
-                    let pred = f[c] * f64::from(ob.irradiance[c]);
-                    let d = pred - f64::from(ob.radiance[c]);
+                for ((fc, e), r) in f.iter().zip(ob.irradiance).zip(ob.radiance) {
+                    let pred = fc * f64::from(e);
+                    let d = pred - f64::from(r);
                     num += d * d;
                     den += pred * pred;
                 }

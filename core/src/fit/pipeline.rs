@@ -190,6 +190,46 @@ pub fn basic_material(
     }
 }
 
+/// A [`BasicFit`] read back from a basic material at the observed texels (to resume the
+/// pipeline after the basic phase from its checkpointed material).
+pub fn basic_fit_of(m: &Material, obs: &Observations) -> Result<BasicFit, FitError> {
+    if m.model != ModelKind::Basic || (m.width, m.height) != (obs.width, obs.height) {
+        return Err(FitError::Invalid(
+            "the basic checkpoint does not match the observations".into(),
+        ));
+    }
+    let g = |n: &str| {
+        m.globals
+            .get(n)
+            .copied()
+            .ok_or_else(|| FitError::Invalid(format!("basic material without `{n}`")))
+    };
+    let names = ModelKind::Basic.texture_names();
+    let mut albedos = Vec::with_capacity(obs.len());
+    for &t in &obs.texels {
+        let (i, j) = (t as usize % obs.width, t as usize / obs.width);
+        let mut a = [[0.0; 3]; 3];
+        for (l, name) in names.iter().enumerate() {
+            let tex = m
+                .textures
+                .get(*name)
+                .ok_or_else(|| FitError::Invalid(format!("basic material without `{name}`")))?;
+            a[l] = tex.get(i, j).map(f64::from);
+        }
+        albedos.push(a);
+    }
+    Ok(BasicFit {
+        globals: BasicGlobals {
+            roughness_front: g("roughness_front")?,
+            roughness_back: g("roughness_back")?,
+            ior: g("ior")?,
+        },
+        observed: vec![[true; 3]; albedos.len()],
+        albedos,
+        losses: Vec::new(),
+    })
+}
+
 /// The basic phase on a fixed shape: observations of the training captures, then the fit.
 pub fn basic_phase(
     bundle: &Bundle,

@@ -32,9 +32,9 @@
 //! the previous one's result, resampled.
 
 use super::adam::Adam;
-use super::basic::{lobe_of, BasicGlobals};
+use super::basic::BasicGlobals;
 use super::loss::{median_radiance, LossKind};
-use super::obs::{gather, observe_at, texel_frame_with, GatherOptions, Obs};
+use super::obs::{gather, observe_at_f64, texel_frame_with, GatherOptions, ObsF64};
 use super::sparse::{GridGraph, SpdSolver};
 use super::{check_cancel, FitError, Monitor};
 use crate::bsdf::basic::BasicModel;
@@ -79,22 +79,22 @@ impl Default for RefineOptions {
                     downsample: 4,
                     blur_px: 2.0,
                     smoothing_mm: 12.0,
-                    iterations: 40,
-                    learning_rate_mm: 0.2,
+                    iterations: 20,
+                    learning_rate_mm: 0.1,
                 },
                 Stage {
                     downsample: 2,
                     blur_px: 1.0,
                     smoothing_mm: 8.0,
                     iterations: 30,
-                    learning_rate_mm: 0.08,
+                    learning_rate_mm: 0.05,
                 },
                 Stage {
                     downsample: 1,
                     blur_px: 0.0,
                     smoothing_mm: 6.0,
-                    iterations: 20,
-                    learning_rate_mm: 0.03,
+                    iterations: 40,
+                    learning_rate_mm: 0.02,
                 },
             ],
             regather_every: 5,
@@ -188,7 +188,6 @@ pub fn resample_mask(src: &GrayImage, w: usize, h: usize) -> GrayImage {
 
 /// What a texel's loss needs of one capture that sees it.
 struct View<'a> {
-    capture: u32,
     camera: &'a Camera,
     light: &'a LightSpec,
     image: &'a RgbImage,
@@ -196,23 +195,27 @@ struct View<'a> {
 
 /// The closed-form profile loss of one texel's observations for fixed weights (per
 /// observation and channel), or `None` if an observation is lost.
-fn texel_loss(model: &BasicModel<f64>, obs: &[Option<Obs>], weights: &[[f64; 3]]) -> Option<f64> {
+fn texel_loss(
+    model: &BasicModel<f64>,
+    obs: &[Option<ObsF64>],
+    weights: &[[f64; 3]],
+) -> Option<f64> {
     let mut coef = Vec::with_capacity(obs.len());
     let (mut num, mut den) = ([[0.0; 3]; 3], [[0.0; 3]; 3]);
     for (o, w) in obs.iter().zip(weights) {
         let o = o.as_ref()?;
-        let (wi, wo) = (o.wi(), o.wo());
+        let (wi, wo) = (o.wi, o.wo);
         let side = if wi.z > 0.0 { Side::Front } else { Side::Back };
         let a = model.residual_weight(side, wi.z.abs()) / PI;
-        let l = lobe_of(o);
+        let l = o.lobe();
         let b = if l == 2 {
             0.0
         } else {
             model.eval_specular(wi, wo)
         };
         for c in 0..3 {
-            let e = f64::from(o.irradiance[c]);
-            num[l][c] += w[c] * a * e * (f64::from(o.radiance[c]) - b * e);
+            let e = o.irradiance[c];
+            num[l][c] += w[c] * a * e * (o.radiance[c] - b * e);
             den[l][c] += w[c] * (a * e).powi(2);
         }
         coef.push((b, a));
@@ -229,9 +232,9 @@ fn texel_loss(model: &BasicModel<f64>, obs: &[Option<Obs>], weights: &[[f64; 3]]
     let mut loss = 0.0;
     for ((o, &(b, a)), w) in obs.iter().zip(&coef).zip(weights) {
         let o = o.as_ref()?;
-        let l = lobe_of(o);
+        let l = o.lobe();
         for c in 0..3 {
-            let r = f64::from(o.irradiance[c]) * (b + a * x[l][c]) - f64::from(o.radiance[c]);
+            let r = o.irradiance[c] * (b + a * x[l][c]) - o.radiance[c];
             loss += w[c] * r * r;
         }
     }
@@ -245,7 +248,7 @@ fn observe_texel(
     (w, h): (usize, usize),
     (i, j): (usize, usize),
     at: impl Fn(usize, usize) -> f64,
-) -> Vec<Option<Obs>> {
+) -> Vec<Option<ObsF64>> {
     let (x, n) = texel_frame_with(plane, w, h, i, j, at);
     views
         .iter()
@@ -253,7 +256,7 @@ fn observe_texel(
             let eye = v.camera.center_world();
             let wo = (eye - x).normalize();
             let px = v.camera.project(x)?;
-            observe_at(v.capture, v.light, v.image, x, n, wo, px)
+            observe_at_f64(v.light, v.image, x, n, wo, px)
         })
         .collect()
 }
@@ -283,7 +286,11 @@ fn loss_and_gradient<'v>(
         let weights: Vec<[f64; 3]> = base
             .iter()
             .map(|o| match o {
-                Some(o) => o.radiance.map(|r| loss.weight(f64::from(r), None, scale)),
+                // Weights from the photo, its values floored at 2 % of the median: the
+                // cameras' read noise, so dark pixels do not dominate a relative loss.
+                Some(o) => o
+                    .radiance
+                    .map(|r| loss.weight(r.max(0.02 * scale), None, scale)),
                 None => [0.0; 3],
             })
             .collect();
@@ -291,7 +298,7 @@ fn loss_and_gradient<'v>(
         let keep: Vec<usize> = (0..base.len()).filter(|&q| base[q].is_some()).collect();
         let views: Vec<View> = keep.iter().map(|&q| views_of(caps[q])).collect();
         let weights: Vec<[f64; 3]> = keep.iter().map(|&q| weights[q]).collect();
-        let base: Vec<Option<Obs>> = keep.iter().map(|&q| base[q]).collect();
+        let base: Vec<Option<ObsF64>> = keep.iter().map(|&q| base[q]).collect();
         let Some(l0) = texel_loss(model, &base, &weights) else {
             return;
         };
@@ -299,11 +306,7 @@ fn loss_and_gradient<'v>(
             .iter()
             .zip(&weights)
             .filter_map(|(o, w)| {
-                o.map(|o| {
-                    (0..3)
-                        .map(|c| w[c] * f64::from(o.radiance[c]).powi(2))
-                        .sum::<f64>()
-                })
+                o.map(|o| (0..3).map(|c| w[c] * o.radiance[c].powi(2)).sum::<f64>())
             })
             .sum();
         let nbrs = [
@@ -438,7 +441,6 @@ pub fn refine_height(
                 .unwrap_or(&cameras[0].1);
             let light = m.light(&cap.light).unwrap_or(&m.lights[0]);
             View {
-                capture: c,
                 camera,
                 light,
                 image: &staged.images[c as usize],
@@ -574,7 +576,6 @@ mod tests {
         let views_of = |c: u32| {
             let cap = &b.manifest.captures[c as usize];
             View {
-                capture: c,
                 camera: &cams.iter().find(|(id, _)| *id == cap.camera).unwrap().1,
                 light: b.manifest.light(&cap.light).unwrap(),
                 image: &b.images[c as usize],
@@ -595,7 +596,7 @@ mod tests {
             &model,
             LossKind::L2,
             scale,
-            1e-4,
+            2e-5,
         );
         assert!(l0 > 0.0);
         // The weights of L2 are constant, so the total loss is a plain function of heights.
@@ -609,7 +610,7 @@ mod tests {
                 &model,
                 LossKind::L2,
                 scale,
-                1e-4,
+                2e-5,
             )
             .0
         };

@@ -12,11 +12,14 @@ use anyhow::{bail, Context, Result};
 use indicatif::ProgressBar;
 use lamina_core::bundle::io::{self, native::write_file_atomic};
 use lamina_core::bundle::Bundle;
+use lamina_core::fit::albedo_init::{albedo_mapping, InitOptions as AlbedoInitOptions};
 use lamina_core::fit::basic::{BasicFitOptions, BasicGlobals};
 use lamina_core::fit::colormap;
+use lamina_core::fit::layered::{self, LayeredFitOptions, LayeredState};
 use lamina_core::fit::loss::LossKind;
+use lamina_core::fit::obs::{gather, GatherOptions};
 use lamina_core::fit::pipeline::{self, GeometryOptions};
-use lamina_core::fit::{metrics, FitError, Monitor};
+use lamina_core::fit::{metrics, pictures, FitError, Monitor};
 use lamina_core::image::{FloatImage, GrayImage};
 use lamina_core::imageio;
 use lamina_core::layered::{Estimator, WalkConfig};
@@ -311,22 +314,21 @@ pub fn run(args: Args) -> Result<()> {
         let range = height_range(&g.height_mm, &g.mask);
         write_png(
             &report.join("height_initial.png"),
-            colormap::false_colour(&g.initial.height_mm, Some(&g.mask), range.0, range.1),
+            pictures::height_map_picture(&g.initial.height_mm, Some(&g.mask), range),
         )?;
         write_png(
             &report.join("height_refined.png"),
-            colormap::false_colour(&g.height_mm, Some(&g.mask), range.0, range.1),
+            pictures::height_map_picture(&g.height_mm, Some(&g.mask), range),
         )?;
         let plane = bundle.manifest.object_plane;
         write_png(
             &report.join("edge_points.png"),
-            colormap::points_picture(
+            pictures::edge_points_picture(
                 &g.initial.edge_points_mm,
                 &plane,
                 g.height_mm.width,
                 g.height_mm.height,
-                range.0,
-                range.1,
+                range,
             ),
         )?;
         let mut rec = json!({
@@ -419,7 +421,76 @@ pub fn run(args: Args) -> Result<()> {
     let mut material = match args.model {
         FitModel::Basic => basic,
         FitModel::Layered => {
-            bail!("the layered phase is not available in this build yet; use --model basic")
+            let t0 = Instant::now();
+            let train = pipeline::training_captures(&bundle);
+            let obs = gather(
+                &bundle,
+                &height_mm,
+                &mask,
+                &train,
+                &GatherOptions::default(),
+                &monitor,
+            )
+            .map_err(fit_err)?;
+            let lopts = LayeredFitOptions {
+                iterations: it.layered,
+                loss: args.loss.into(),
+                seed: args.seed,
+                ..Default::default()
+            };
+            let state_path = ck_dir.join("layered_state.json");
+            let resumed = std::fs::read(&state_path)
+                .ok()
+                .and_then(|b| serde_json::from_slice::<LayeredState>(&b).ok())
+                .filter(|s| s.texels == obs.len() && s.observations == obs.obs.len());
+            let mut state = match resumed {
+                Some(s) => {
+                    eprintln!("layered: resuming at iteration {}", s.iteration);
+                    s
+                }
+                None => {
+                    let bfit = pipeline::basic_fit_of(&basic, &obs).map_err(fit_err)?;
+                    let start = albedo_mapping(&bfit, &AlbedoInitOptions::default(), &monitor)
+                        .map_err(fit_err)?;
+                    layered::start(&obs, &start, &lopts, &monitor).map_err(fit_err)?
+                }
+            };
+            while state.iteration < lopts.iterations {
+                layered::step(&mut state, &obs, &lopts, &monitor).map_err(fit_err)?;
+                if state.iteration % 20 == 0 || state.iteration == lopts.iterations {
+                    write_file_atomic(&state_path, &serde_json::to_vec(&state)?)?;
+                }
+            }
+            monitor.clear();
+            let lf = state.fit();
+            let secs = t0.elapsed().as_secs_f64();
+            let m = lf
+                .to_material(
+                    &obs,
+                    bundle.manifest.object_plane,
+                    &height_mm,
+                    &mask,
+                    serde_json::Value::Null,
+                )
+                .map_err(fit_err)?;
+            eprintln!(
+                "layered: {:.1} s, loss {:.4} → {:.4}, globals {:?}",
+                secs,
+                lf.losses.first().copied().unwrap_or(0.0),
+                lf.losses.last().copied().unwrap_or(0.0),
+                lf.globals
+            );
+            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals});
+            if let Some(t) = &truth {
+                if t.model == ModelKind::Layered {
+                    rec["truth"] = texture_errors(&m, t);
+                }
+            }
+            ck.phases
+                .retain(|p| p.get("phase").and_then(|v| v.as_str()) != Some("layered"));
+            ck.phases.push(rec);
+            save_ck(&ck)?;
+            m
         }
     };
 

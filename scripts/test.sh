@@ -23,12 +23,28 @@ echo "== web: page build and end-to-end tests (WebGPU on SwiftShader, WebGL2)"
 cargo xtask www
 ref="$(mktemp -d)/demo-basic-400x300.rgba"
 cargo run -q -p lamina-web --profile test --locked --example render_demo -- basic 400 300 "$ref"
-# Compare mode: a small simulated bundle, its ground truth, and an unrelated material.
+# Compare mode: a small simulated bundle, its ground truth, and an unrelated material; a
+# basic-model bundle (the basic model renders exactly: a tight check).
 sim="$(mktemp -d)"
-cargo run -q -p lamina-native --profile test --locked -- simulate --material example:leaf --rig paper \
-  --resolution 96x80 --texture-resolution 64 --spp 16 --out "$sim/sim.lamina" --truth "$sim/truth.laminamat"
-cargo run -q -p lamina-native --profile test --locked -- simulate --material example:paper --model basic \
-  --rig paper --resolution 8x8 --texture-resolution 32 --spp 1 --out "$sim/paper.lamina" \
-  --truth "$sim/paper.laminamat"
+lamina() { cargo run -q -p lamina-native --profile test --locked -- "$@"; }
+lamina simulate --material example:leaf --rig paper --resolution 96x80 --texture-resolution 64 --spp 16 \
+  --out "$sim/sim.lamina" --truth "$sim/truth.laminamat"
+lamina simulate --material example:paper --model basic --rig paper --resolution 8x8 --texture-resolution 32 \
+  --spp 1 --out "$sim/paper.lamina" --truth "$sim/paper.laminamat"
+lamina simulate --material example:leaf --model basic --rig paper --resolution 96x80 --texture-resolution 64 \
+  --spp 16 --seed 3 --noise 0.02 --out "$sim/basic.lamina" --truth "$sim/basic.laminamat"
+# `lamina render` of the captures the e2e test compares (front camera, front- and back-lit),
+# with the bundles' photos and masks as raw floats for node (web/examples/capture_ref.rs).
+# Layered: another seed than the page's (1), so the check is statistical; basic: the same
+# seed and spp as the page, so the renders must agree to rounding.
+mkdir -p "$sim/ref"
+for spec in "sim truth front0 f0 64 2" "sim truth front0 b0 64 2" "basic basic front0 f0 4 1"; do
+  read -r b m cam light spp seed <<<"$spec"
+  lamina render --material "$sim/$m.laminamat" --bundle "$sim/$b.lamina" --camera "$cam" --light "$light" \
+    --spp "$spp" --seed "$seed" --out "$sim/ref/${b}_${cam}_${light}.exr"
+  cargo run -q -p lamina-web --profile test --locked --example capture_ref -- "$sim/$b.lamina" "$cam" "$light" \
+    "$sim/ref/${b}_${cam}_${light}.exr" "$spp" "$seed" "$sim/ref/${b}_${cam}_${light}.bin"
+done
 (cd www && LAMINA_DEMO_REF="$ref" LAMINA_SIM_BUNDLE="$sim/sim.lamina" LAMINA_SIM_TRUTH="$sim/truth.laminamat" \
-  LAMINA_OTHER_MAT="$sim/paper.laminamat" node --test e2e/)
+  LAMINA_OTHER_MAT="$sim/paper.laminamat" LAMINA_BASIC_BUNDLE="$sim/basic.lamina" \
+  LAMINA_BASIC_TRUTH="$sim/basic.laminamat" LAMINA_RENDER_REFS="$sim/ref" node --test e2e/)

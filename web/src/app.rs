@@ -470,6 +470,32 @@ impl Viewer {
         }
     }
 
+    /// The last comparison's linear data, before tone mapping: "photo" or "render" as RGB
+    /// floats (`width × height × 3`, row-major), or "mask" (1 where the RMSE counts the
+    /// pixel, else 0, `width × height`) — what the end-to-end test checks against
+    /// `lamina render`.
+    #[wasm_bindgen(js_name = compareLinear)]
+    pub fn compare_linear(&self, which: &str) -> Result<Vec<f32>, JsError> {
+        let c = self
+            .comparison
+            .as_ref()
+            .ok_or_else(|| err("no comparison yet"))?;
+        let rgb = |img: &lamina_core::image::RgbImage| img.data.iter().flatten().copied().collect();
+        match which {
+            "photo" => Ok(rgb(&c.photo)),
+            "render" => Ok(rgb(&c.render)),
+            "mask" => Ok(c
+                .mask
+                .data
+                .iter()
+                .map(|&v| if v != 0 { 1.0 } else { 0.0 })
+                .collect()),
+            _ => Err(err(format!(
+                "unknown compare data {which:?} (photo, render or mask)"
+            ))),
+        }
+    }
+
     pub fn width(&self) -> u32 {
         self.config.width
     }

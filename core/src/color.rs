@@ -280,7 +280,7 @@ pub fn chart_patch_means(
                         height: img.height,
                     })?;
                     for c in 0..3 {
-                        sum[c] += p[c] as f64;
+                        sum[c] += p[c];
                     }
                 }
             }
@@ -290,20 +290,17 @@ pub fn chart_patch_means(
     Ok(out)
 }
 
-/// Bilinear sample at pixel coordinates (pixel centres at integers), `None` outside.
-pub fn sample_bilinear(img: &RgbImage, x: f64, y: f64) -> Option<[f32; 3]> {
+/// Bilinear sample at pixel coordinates (pixel centres at integers), `None` outside;
+/// computed in double precision (the fitter differentiates it by finite differences).
+pub fn sample_bilinear(img: &RgbImage, x: f64, y: f64) -> Option<[f64; 3]> {
     if !(x >= 0.0 && y >= 0.0 && x <= (img.width - 1) as f64 && y <= (img.height - 1) as f64) {
         return None;
     }
     let (x0, y0) = (x.floor() as usize, y.floor() as usize);
     let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
-    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    let (a, b, c, d) = (
-        img.get(x0, y0),
-        img.get(x1, y0),
-        img.get(x0, y1),
-        img.get(x1, y1),
-    );
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let g = |x: usize, y: usize| img.get(x, y).map(f64::from);
+    let (a, b, c, d) = (g(x0, y0), g(x1, y0), g(x0, y1), g(x1, y1));
     Some([0, 1, 2].map(|k| {
         (a[k] * (1.0 - fx) + b[k] * fx) * (1.0 - fy) + (c[k] * (1.0 - fx) + d[k] * fx) * fy
     }))

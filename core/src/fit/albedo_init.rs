@@ -33,7 +33,7 @@
 
 use super::basic::BasicFit;
 use super::{check_cancel, FitError, Monitor};
-use crate::layered::albedo_map::AlbedoMap;
+use crate::layered::albedo_map::{interpolate, AlbedoMap};
 use crate::layered::slab::{ChannelParams, Slab};
 use crate::layered::walk::{self, Estimator, Query, WalkConfig};
 use crate::math::{Sampler, V3};
@@ -207,23 +207,6 @@ fn build_node(g: &LayeredGlobals, tau: f64, opts: &InitOptions) -> Node {
     }
 }
 
-/// Piecewise-linear `ys(x)` over increasing `xs`, clamped at the ends.
-fn interp(xs: &[f64], ys: &[f64], x: f64) -> f64 {
-    let n = xs.len();
-    if n == 0 {
-        return 0.0;
-    }
-    if x <= xs[0] {
-        return ys[0];
-    }
-    if x >= xs[n - 1] {
-        return ys[n - 1];
-    }
-    let i = xs.partition_point(|&v| v <= x).clamp(1, n - 1);
-    let t = (x - xs[i - 1]) / (xs[i] - xs[i - 1]).max(1e-300);
-    ys[i - 1] + t * (ys[i] - ys[i - 1])
-}
-
 /// The tables of the rule in the module doc, for one set of globals.
 pub struct ThicknessTables {
     tau: Vec<f64>,
@@ -265,7 +248,7 @@ impl ThicknessTables {
         let t: Vec<f64> = self
             .nodes
             .iter()
-            .map(|n| interp(&n.mean.albedo, &n.transmission, n.mean.invert(dm)))
+            .map(|n| interpolate(&n.mean.albedo, &n.transmission, n.mean.invert(dm)))
             .collect();
         let ln_tau: Vec<f64> = self.tau.iter().map(|x| x.ln()).collect();
         // Position along the grid: k + λ, λ ∈ [0, 1].

@@ -881,38 +881,12 @@ impl LayeredFit {
 /// For every texel of the grid, the index (into `obs.texels`) of the nearest observed
 /// texel by breadth-first search over 4-neighbours; `None` only when nothing is observed.
 pub fn nearest_observed(obs: &Observations) -> Vec<Option<u32>> {
-    let (w, h) = (obs.width, obs.height);
-    let mut src: Vec<Option<u32>> = vec![None; w * h];
-    let mut queue = std::collections::VecDeque::new();
-    for (k, &t) in obs.texels.iter().enumerate() {
-        if let Some(s) = src.get_mut(t as usize) {
-            *s = Some(k as u32);
-            queue.push_back(t as usize);
-        }
-    }
-    while let Some(p) = queue.pop_front() {
-        let (i, j) = (p % w, p / w);
-        let v = src[p];
-        let mut visit = |q: usize| {
-            if src[q].is_none() {
-                src[q] = v;
-                queue.push_back(q);
-            }
-        };
-        if i > 0 {
-            visit(p - 1);
-        }
-        if i + 1 < w {
-            visit(p + 1);
-        }
-        if j > 0 {
-            visit(p - w);
-        }
-        if j + 1 < h {
-            visit(p + w);
-        }
-    }
-    src
+    let sources = obs
+        .texels
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| (t as usize, k as u32));
+    super::pipeline::nearest_source(obs.width, obs.height, sources)
 }
 
 #[cfg(test)]

@@ -169,49 +169,6 @@ pub fn irradiance(light: &LightSpec, x: DVec3, n: DVec3) -> Option<([f64; 3], DV
     (g > 0.0).then(|| (light.intensity.map(|i| i * g), wi))
 }
 
-/// Bilinear sample of an image at a continuous pixel position (centres at integers);
-/// `None` outside the image.
-pub fn sample_bilinear(img: &RgbImage, p: DVec2) -> Option<[f32; 3]> {
-    let (x0, y0) = (p.x.floor(), p.y.floor());
-    if x0 < 0.0
-        || y0 < 0.0
-        || x0 + 1.0 > (img.width - 1) as f64
-        || y0 + 1.0 > (img.height - 1) as f64
-    {
-        return None;
-    }
-    let (ix, iy) = (x0 as usize, y0 as usize);
-    let (a, b) = ((p.x - x0) as f32, (p.y - y0) as f32);
-    let (p00, p10, p01, p11) = (
-        img.get(ix, iy),
-        img.get(ix + 1, iy),
-        img.get(ix, iy + 1),
-        img.get(ix + 1, iy + 1),
-    );
-    Some([0, 1, 2].map(|c| {
-        (1.0 - b) * ((1.0 - a) * p00[c] + a * p10[c]) + b * ((1.0 - a) * p01[c] + a * p11[c])
-    }))
-}
-
-/// [`sample_bilinear`] in double precision (for finite differences of the sample point).
-pub fn sample_bilinear_f64(img: &RgbImage, p: DVec2) -> Option<[f64; 3]> {
-    let (x0, y0) = (p.x.floor(), p.y.floor());
-    if x0 < 0.0
-        || y0 < 0.0
-        || x0 + 1.0 > (img.width - 1) as f64
-        || y0 + 1.0 > (img.height - 1) as f64
-    {
-        return None;
-    }
-    let (ix, iy) = (x0 as usize, y0 as usize);
-    let (a, b) = (p.x - x0, p.y - y0);
-    let g = |x: usize, y: usize| img.get(x, y).map(f64::from);
-    let (p00, p10, p01, p11) = (g(ix, iy), g(ix + 1, iy), g(ix, iy + 1), g(ix + 1, iy + 1));
-    Some([0, 1, 2].map(|c| {
-        (1.0 - b) * ((1.0 - a) * p00[c] + a * p10[c]) + b * ((1.0 - a) * p01[c] + a * p11[c])
-    }))
-}
-
 /// An observation in double precision (see [`Obs`]): what finite differences of the
 /// geometry need, where `f32` rounding would swamp the differences.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -231,10 +188,25 @@ impl ObsF64 {
             _ => 2,
         }
     }
+
+    /// The compact form stored per texel, for capture `capture`.
+    pub fn to_obs(&self, capture: u32) -> Obs {
+        let v = |w: V3<f64>| [w.x as f32, w.y as f32, w.z as f32];
+        Obs {
+            capture,
+            wi: v(self.wi),
+            wo: v(self.wo),
+            irradiance: self.irradiance.map(|x| x as f32),
+            radiance: self.radiance.map(|x| x as f32),
+        }
+    }
 }
 
-/// [`observe_at`] in double precision.
-pub fn observe_at_f64(
+/// The observation of surface point `x` (normal `n`) seen along `wo` (world, toward the
+/// camera) at pixel `px` of `image`, lit by `light` — no visibility test (the caller has
+/// made it). `None` where the light does not reach the side it faces or `px` is outside
+/// the image.
+pub fn observe_at(
     light: &LightSpec,
     image: &RgbImage,
     x: DVec3,
@@ -243,7 +215,7 @@ pub fn observe_at_f64(
     px: DVec2,
 ) -> Option<ObsF64> {
     let (e, wi) = irradiance(light, x, n)?;
-    let radiance = sample_bilinear_f64(image, px)?;
+    let radiance = crate::color::sample_bilinear(image, px.x, px.y)?;
     Some(ObsF64 {
         wi: to_local(n, wi),
         wo: to_local(n, wo),
@@ -268,31 +240,6 @@ pub fn mask_interior(mask: &GrayImage, p: DVec2, margin: usize) -> bool {
         }
     }
     true
-}
-
-/// The observation of surface point `x` (normal `n`) seen along `wo` (world, toward the
-/// camera) at pixel `px` of `image`, lit by `light` — no visibility test (the caller has
-/// made it). `None` where the light does not reach the side it faces or `px` is outside
-/// the image.
-pub fn observe_at(
-    capture: u32,
-    light: &LightSpec,
-    image: &RgbImage,
-    x: DVec3,
-    n: DVec3,
-    wo: DVec3,
-    px: DVec2,
-) -> Option<Obs> {
-    let (e, wi) = irradiance(light, x, n)?;
-    let radiance = sample_bilinear(image, px)?;
-    let (wi_l, wo_l) = (to_local(n, wi), to_local(n, wo));
-    Some(Obs {
-        capture,
-        wi: [wi_l.x as f32, wi_l.y as f32, wi_l.z as f32],
-        wo: [wo_l.x as f32, wo_l.y as f32, wo_l.z as f32],
-        irradiance: e.map(|v| v as f32),
-        radiance,
-    })
 }
 
 /// Gather the observations of every texel set in `mask` (texture space, the height map's
@@ -403,8 +350,8 @@ pub fn gather(
                 if !surface.visible(x, n, DVec3::from_array(v.light.position)) {
                     continue;
                 }
-                if let Some(o) = observe_at(v.capture, v.light, v.image, x, n, wo, px) {
-                    list.push(o);
+                if let Some(o) = observe_at(v.light, v.image, x, n, wo, px) {
+                    list.push(o.to_obs(v.capture));
                 }
             }
             if !list.is_empty() {

@@ -106,10 +106,49 @@ pub fn geometry_phase(
     })
 }
 
+/// For every texel of a `w × h` grid, the source (`k` of a `(texel, k)` pair) whose texel is
+/// nearest by breadth-first search over 4-neighbours; `None` only when there is no source.
+pub fn nearest_source(
+    w: usize,
+    h: usize,
+    sources: impl Iterator<Item = (usize, u32)>,
+) -> Vec<Option<u32>> {
+    let mut src: Vec<Option<u32>> = vec![None; w * h];
+    let mut queue = std::collections::VecDeque::new();
+    for (t, k) in sources {
+        if let Some(s) = src.get_mut(t) {
+            *s = Some(k);
+            queue.push_back(t);
+        }
+    }
+    while let Some(p) = queue.pop_front() {
+        let (i, j) = (p % w, p / w);
+        let v = src[p];
+        let mut visit = |q: usize| {
+            if src[q].is_none() {
+                src[q] = v;
+                queue.push_back(q);
+            }
+        };
+        if i > 0 {
+            visit(p - 1);
+        }
+        if i + 1 < w {
+            visit(p + 1);
+        }
+        if j > 0 {
+            visit(p - w);
+        }
+        if j + 1 < h {
+            visit(p + w);
+        }
+    }
+    src
+}
+
 /// Per-texel values over a `w × h` grid from the observed texels' values; every other
-/// texel takes the value of the nearest observed one (breadth-first over the grid), so
-/// textures are defined everywhere (the viewer samples them bilinearly across the mask's
-/// edge).
+/// texel takes the value of the nearest observed one ([`nearest_source`]), so textures are
+/// defined everywhere (the viewer samples them bilinearly across the mask's edge).
 pub fn fill_texture(
     w: usize,
     h: usize,
@@ -117,37 +156,16 @@ pub fn fill_texture(
     values: &[[f64; 3]],
     known: &[bool],
 ) -> RgbImage {
+    let sources = texels
+        .iter()
+        .zip(known)
+        .enumerate()
+        .filter(|(_, (_, &k))| k)
+        .map(|(k, (&t, _))| (t as usize, k as u32));
     let mut img = RgbImage::new(w, h);
-    let mut set = vec![false; w * h];
-    let mut queue = std::collections::VecDeque::new();
-    for ((&t, v), &k) in texels.iter().zip(values).zip(known) {
-        if k {
-            let t = t as usize;
-            img.data[t] = v.map(|x| x as f32);
-            set[t] = true;
-            queue.push_back(t);
-        }
-    }
-    while let Some(t) = queue.pop_front() {
-        let (i, j) = (t % w, t / w);
-        let mut visit = |n: usize| {
-            if !set[n] {
-                set[n] = true;
-                img.data[n] = img.data[t];
-                queue.push_back(n);
-            }
-        };
-        if i > 0 {
-            visit(t - 1);
-        }
-        if i + 1 < w {
-            visit(t + 1);
-        }
-        if j > 0 {
-            visit(t - w);
-        }
-        if j + 1 < h {
-            visit(t + w);
+    for (px, s) in img.data.iter_mut().zip(nearest_source(w, h, sources)) {
+        if let Some(k) = s {
+            *px = values[k as usize].map(|x| x as f32);
         }
     }
     img

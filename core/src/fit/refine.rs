@@ -34,7 +34,7 @@
 use super::adam::Adam;
 use super::basic::BasicGlobals;
 use super::loss::{median_radiance, LossKind};
-use super::obs::{gather, observe_at_f64, texel_frame_with, GatherOptions, ObsF64};
+use super::obs::{gather, observe_at, texel_frame_with, GatherOptions, ObsF64};
 use super::sparse::{GridGraph, SpdSolver};
 use super::{check_cancel, FitError, Monitor};
 use crate::bsdf::basic::BasicModel;
@@ -256,7 +256,7 @@ fn observe_texel(
             let eye = v.camera.center_world();
             let wo = (eye - x).normalize();
             let px = v.camera.project(x)?;
-            observe_at_f64(v.light, v.image, x, n, wo, px)
+            observe_at(v.light, v.image, x, n, wo, px)
         })
         .collect()
 }
@@ -643,50 +643,11 @@ mod tests {
             roughness_back: 0.45,
             ior: 1.45,
         };
-        let mut opts = RefineOptions {
+        let opts = RefineOptions {
             globals: g,
             ..Default::default()
         };
-        let env = |n: &str| std::env::var(n).ok().map(|v| v.parse::<f64>().unwrap());
-        for s in &mut opts.stages {
-            if let Some(f) = env("LAMINA_REFINE_SCALE") {
-                s.iterations = (s.iterations as f64 * f) as usize;
-            }
-            if let Some(f) = env("LAMINA_REFINE_LR") {
-                s.learning_rate_mm *= f;
-            }
-            if let Some(f) = env("LAMINA_REFINE_LAMBDA") {
-                s.smoothing_mm *= f;
-            }
-        }
         let r = refine_height(&p.bundle, &all, &flat, &p.truth.mask, &opts, &Silent).unwrap();
-        if std::env::var("LAMINA_REFINE_TRUTH").is_ok() {
-            let t = refine_height(
-                &p.bundle,
-                &all,
-                &p.truth.height_mm,
-                &p.truth.mask,
-                &opts,
-                &Silent,
-            )
-            .unwrap();
-            let plane = p.truth.object_plane;
-            eprintln!(
-                "from truth: loss {:?} Hausdorff {}",
-                t.stage_starts
-                    .iter()
-                    .map(|&k| t.losses[k])
-                    .collect::<Vec<_>>(),
-                metrics::hausdorff_mm(&t.height_mm, &p.truth.height_mm, &p.truth.mask, &plane)
-            );
-            eprintln!(
-                "from flat: stage-start losses {:?}",
-                r.stage_starts
-                    .iter()
-                    .map(|&k| r.losses[k])
-                    .collect::<Vec<_>>()
-            );
-        }
         let plane = p.truth.object_plane;
         let before = metrics::hausdorff_mm(&flat, &p.truth.height_mm, &p.truth.mask, &plane);
         let after = metrics::hausdorff_mm(&r.height_mm, &p.truth.height_mm, &p.truth.mask, &plane);

@@ -97,7 +97,7 @@ impl AlbedoMap {
 }
 
 /// Piecewise-linear interpolation in a non-decreasing `xs`, clamped at the ends.
-fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
+pub(crate) fn interpolate(xs: &[f64], ys: &[f64], x: f64) -> f64 {
     let n = xs.len();
     if n == 0 {
         return 0.0;

@@ -17,10 +17,10 @@ use lamina_core::fit::basic::{BasicFitOptions, BasicGlobals};
 use lamina_core::fit::colormap;
 use lamina_core::fit::layered::{self, LayeredFitOptions, LayeredState};
 use lamina_core::fit::loss::LossKind;
-use lamina_core::fit::obs::{gather, GatherOptions};
+use lamina_core::fit::obs::{gather, GatherOptions, Observations};
 use lamina_core::fit::pipeline::{self, GeometryOptions};
 use lamina_core::fit::{metrics, pictures, FitError, Monitor};
-use lamina_core::image::{FloatImage, GrayImage};
+use lamina_core::image::FloatImage;
 use lamina_core::imageio;
 use lamina_core::layered::{Estimator, WalkConfig};
 use lamina_core::material::{Material, ModelKind};
@@ -133,6 +133,19 @@ struct Checkpoint {
     coarse_globals: Option<BasicGlobals>,
 }
 
+impl Checkpoint {
+    /// Nothing done yet.
+    fn new(key: String) -> Self {
+        Self {
+            key,
+            phases: vec![],
+            geometry_done: false,
+            basic_done: false,
+            coarse_globals: None,
+        }
+    }
+}
+
 /// The progress bar as a fitting monitor; Ctrl-C cancels.
 struct BarMonitor {
     bar: Mutex<Option<(String, ProgressBar)>>,
@@ -219,22 +232,6 @@ fn write_png(path: &Path, (w, h, rgb): (usize, usize, Vec<u8>)) -> Result<()> {
     Ok(())
 }
 
-fn height_range(a: &FloatImage, mask: &GrayImage) -> (f64, f64) {
-    let mut lo = f64::INFINITY;
-    let mut hi = f64::NEG_INFINITY;
-    for (v, m) in a.data.iter().zip(&mask.data) {
-        if *m >= 128 {
-            lo = lo.min(f64::from(*v));
-            hi = hi.max(f64::from(*v));
-        }
-    }
-    if lo > hi {
-        (0.0, 1.0)
-    } else {
-        (lo, hi.max(lo + 1e-3))
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
     let it = parse_iterations(&args.iterations)?;
     if !(8..=4096).contains(&args.resolution) {
@@ -269,21 +266,9 @@ pub fn run(args: Args) -> Result<()> {
                 eprintln!("resuming from {}", ck_dir.display());
                 c
             }
-            _ => Checkpoint {
-                key: key.clone(),
-                phases: vec![],
-                geometry_done: false,
-                basic_done: false,
-                coarse_globals: None,
-            },
+            _ => Checkpoint::new(key),
         },
-        _ => Checkpoint {
-            key: key.clone(),
-            phases: vec![],
-            geometry_done: false,
-            basic_done: false,
-            coarse_globals: None,
-        },
+        _ => Checkpoint::new(key),
     };
     std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
     let save_ck = |ck: &Checkpoint| -> Result<()> {
@@ -311,7 +296,7 @@ pub fn run(args: Args) -> Result<()> {
             .map_err(fit_err)?;
         monitor.clear();
         let secs = t0.elapsed().as_secs_f64();
-        let range = height_range(&g.height_mm, &g.mask);
+        let range = pictures::height_range_mm(&g.height_mm, Some(&g.mask)).unwrap_or((0.0, 1.0));
         write_png(
             &report.join("height_initial.png"),
             pictures::height_map_picture(&g.initial.height_mm, Some(&g.mask), range),
@@ -382,8 +367,10 @@ pub fn run(args: Args) -> Result<()> {
 
     // Phase 2: the basic model.
     let basic_path = ck_dir.join("basic.laminamat");
-    let basic: Material = if ck.basic_done {
-        io::read_material_path(&basic_path)?
+    // The basic phase's observations are the layered phase's too (same shape, same
+    // captures); a resumed run gathers them again.
+    let (basic, basic_obs): (Material, Option<Observations>) = if ck.basic_done {
+        (io::read_material_path(&basic_path)?, None)
     } else {
         let t0 = Instant::now();
         let opts = BasicFitOptions {
@@ -392,7 +379,7 @@ pub fn run(args: Args) -> Result<()> {
             ..Default::default()
         };
         let start = ck.coarse_globals.unwrap_or_default();
-        let (m, fit, _obs) =
+        let (m, fit, obs) =
             pipeline::basic_phase(&bundle, &height_mm, &mask, start, &opts, &monitor)
                 .map_err(fit_err)?;
         monitor.clear();
@@ -414,7 +401,7 @@ pub fn run(args: Args) -> Result<()> {
         ck.phases.push(rec);
         ck.basic_done = true;
         save_ck(&ck)?;
-        m
+        (m, Some(obs))
     };
 
     // Phase 3: albedo mapping and the layered model.
@@ -422,16 +409,18 @@ pub fn run(args: Args) -> Result<()> {
         FitModel::Basic => basic,
         FitModel::Layered => {
             let t0 = Instant::now();
-            let train = pipeline::training_captures(&bundle);
-            let obs = gather(
-                &bundle,
-                &height_mm,
-                &mask,
-                &train,
-                &GatherOptions::default(),
-                &monitor,
-            )
-            .map_err(fit_err)?;
+            let obs = match basic_obs {
+                Some(o) => o,
+                None => gather(
+                    &bundle,
+                    &height_mm,
+                    &mask,
+                    &pipeline::training_captures(&bundle),
+                    &GatherOptions::default(),
+                    &monitor,
+                )
+                .map_err(fit_err)?,
+            };
             let lopts = LayeredFitOptions {
                 iterations: it.layered,
                 loss: args.loss.into(),

@@ -45,6 +45,8 @@ enum Command {
     Mask(cmd::mask::Args),
     /// A material as a binary glTF 2.0 (`--gltf OUT.glb`): mesh, textures, diffuse transmission.
     Export(cmd::export::Args),
+    /// Per capture, how strongly each fitted parameter responds to its pixels' noise, under each loss.
+    Sensitivity(cmd::sensitivity::Args),
 }
 
 fn main() -> ExitCode {
@@ -61,6 +63,7 @@ fn main() -> ExitCode {
         Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Mask(a) => cmd::mask::run(a),
         Command::Export(a) => cmd::export::run(a),
+        Command::Sensitivity(a) => cmd::sensitivity::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -93,6 +93,11 @@ pub struct GatherOptions {
     /// Views more grazing than this (|cos| to the normal) are dropped: their pixels
     /// smear many texels.
     pub min_view_cos: f64,
+    /// Lights more grazing than this (|cos| to the normal) are dropped: the irradiance
+    /// `∝ cos θ_i` is then set by a normal known only to a texel's resolution (a pixel's
+    /// footprint spans patches lit at quite different angles), so its relative error is
+    /// unbounded as `cos θ_i → 0` and a relative loss would be ruled by it.
+    pub min_light_cos: f64,
     /// Pixels within this many pixels of the camera mask's edge are dropped (mixed pixels).
     pub mask_margin_px: usize,
 }
@@ -101,6 +106,7 @@ impl Default for GatherOptions {
     fn default() -> Self {
         Self {
             min_view_cos: 0.15,
+            min_light_cos: 0.1,
             mask_margin_px: 1,
         }
     }
@@ -351,7 +357,9 @@ pub fn gather(
                     continue;
                 }
                 if let Some(o) = observe_at(v.light, v.image, x, n, wo, px) {
-                    list.push(o.to_obs(v.capture));
+                    if o.wi.z.abs() >= opts.min_light_cos {
+                        list.push(o.to_obs(v.capture));
+                    }
                 }
             }
             if !list.is_empty() {

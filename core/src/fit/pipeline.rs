@@ -4,10 +4,10 @@
 //! refinement), the basic model, and validation on held-out captures with the image-space
 //! renderer as the judge.
 
-use super::basic::{fit_basic, BasicFit, BasicFitOptions, BasicGlobals};
+use super::basic::{fit_basic, profile_loss, BasicFit, BasicFitOptions, BasicGlobals};
 use super::geometry::init::{initial_geometry, InitOptions, InitialGeometry};
 use super::obs::{gather, GatherOptions, Observations};
-use super::refine::{refine_height, RefineOptions};
+use super::refine::{refine_height, RefineOptions, RefineResult};
 use super::{check_cancel, FitError, Monitor};
 use crate::bundle::{Bundle, ObjectPlane};
 use crate::image::{FloatImage, GrayImage, RgbImage};
@@ -39,16 +39,40 @@ pub struct GeometryResult {
     pub mask: GrayImage,
     /// The coarse basic globals the refinement used (fitted on the initial shape).
     pub globals: BasicGlobals,
+    /// The refinement's losses (the chosen candidate's).
     pub losses: Vec<f64>,
+    /// Per candidate anchor weight: the weight and the full-resolution profile loss of
+    /// its refined shape (the selection criterion); the lowest was kept.
+    pub candidates: Vec<(f64, f64)>,
+    /// The chosen anchor weight.
+    pub anchor_weight: f64,
 }
 
 /// Settings of the geometry phase.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct GeometryOptions {
     pub init: InitOptions,
     pub refine: RefineOptions,
     /// Adam steps of the coarse globals fit before the refinement.
     pub coarse_basic_iterations: usize,
+    /// Candidate weights of the refinement's spring to the initial shape
+    /// ([`RefineOptions::anchor_weight`]); each is refined and the shape whose full-
+    /// resolution profile loss (albedos eliminated, coarse globals) is lowest is kept.
+    /// Textured objects pin their shape photometrically and want none; plain ones (paper)
+    /// need it to keep modes the photos hardly see from drifting. Empty: the refinement's
+    /// own weight only.
+    pub anchor_weights: Vec<f64>,
+}
+
+impl Default for GeometryOptions {
+    fn default() -> Self {
+        Self {
+            init: InitOptions::default(),
+            refine: RefineOptions::default(),
+            coarse_basic_iterations: 15,
+            anchor_weights: vec![0.0, 3e-3],
+        }
+    }
 }
 
 /// Geometry (Sec. 6.1): edges and epipolar search → Laplace initial height and consensus
@@ -85,24 +109,52 @@ pub fn geometry_phase(
         },
         monitor,
     )?;
-    let refine = RefineOptions {
-        globals: coarse.globals,
-        ..opts.refine.clone()
+    let weights = if opts.anchor_weights.is_empty() {
+        vec![opts.refine.anchor_weight]
+    } else {
+        opts.anchor_weights.clone()
     };
-    let r = refine_height(
-        bundle,
-        &train,
-        &initial.height_mm,
-        &initial.mask,
-        &refine,
-        monitor,
-    )?;
+    let mut best: Option<(f64, RefineResult, f64)> = None;
+    let mut candidates = Vec::new();
+    for &anchor_weight in &weights {
+        let refine = RefineOptions {
+            globals: coarse.globals,
+            anchor_weight,
+            ..opts.refine.clone()
+        };
+        let r = refine_height(
+            bundle,
+            &train,
+            &initial.height_mm,
+            &initial.mask,
+            &refine,
+            monitor,
+        )?;
+        let o = gather(
+            bundle,
+            &r.height_mm,
+            &initial.mask,
+            &train,
+            &GatherOptions::default(),
+            monitor,
+        )?;
+        let criterion = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
+        candidates.push((anchor_weight, criterion));
+        if best.as_ref().is_none_or(|b| criterion < b.0) {
+            best = Some((criterion, r, anchor_weight));
+        }
+    }
+    let Some((_, r, anchor_weight)) = best else {
+        return Err(FitError::Invalid("no refinement candidate".into()));
+    };
     Ok(GeometryResult {
         mask: initial.mask.clone(),
         initial,
         height_mm: r.height_mm,
         globals: coarse.globals,
         losses: r.losses,
+        candidates,
+        anchor_weight,
     })
 }
 

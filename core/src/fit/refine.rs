@@ -29,7 +29,18 @@
 //! # Coarse to fine
 //! Registration has a basin of a pixel or two, so stages run from a coarse height map
 //! against blurred photos to the full resolution against sharp ones; each stage starts from
-//! the previous one's result, resampled.
+//! the previous one's result, resampled. The coarse stage, strongly smoothed, sets the
+//! shape and runs longest (it is cheap); the finer stages smooth over only a few texels,
+//! because the loss is stiff in the normals: a strongly smoothed fine stage can only move
+//! low frequencies, and it then bends the whole shape to ease errors it cannot reach.
+//! Each stage's step size decays geometrically (Adam's normalised steps otherwise keep
+//! jittering at the step size, a random walk where the gradient is mostly noise).
+//!
+//! # An optional spring to the initial shape
+//! `anchor_weight` adds `ρ · mean((x − x₀)²)` (mm²): on a plain, nearly flat sheet the
+//! photos hardly see the sheet's overall height, which then drifts;
+//! [`super::pipeline::geometry_phase`] refines with and without it and keeps the shape
+//! the full-resolution photometric loss prefers.
 
 use super::adam::Adam;
 use super::basic::BasicGlobals;
@@ -69,6 +80,15 @@ pub struct RefineOptions {
     pub gather: GatherOptions,
     /// Height step of the forward differences, mm.
     pub fd_step_mm: f64,
+    /// Each stage's step size decays geometrically to this fraction at its last step, so
+    /// the iterate settles instead of jittering at the step size.
+    pub lr_final: f64,
+    /// Weight `ρ` of a weak spring to the initial shape, `ρ · mean((x − x₀)² / 1 mm²)`
+    /// added to the relative photometric loss. Where the photos pin the shape (texture,
+    /// shading) the photometric term rules; modes they hardly see — the whole sheet's
+    /// height over a plain paper, whose shift changes neither normals nor, without
+    /// texture, registration — would otherwise random-walk under Adam's normalised steps.
+    pub anchor_weight: f64,
 }
 
 impl Default for RefineOptions {
@@ -79,22 +99,22 @@ impl Default for RefineOptions {
                     downsample: 4,
                     blur_px: 2.0,
                     smoothing_mm: 12.0,
-                    iterations: 20,
-                    learning_rate_mm: 0.1,
+                    iterations: 80,
+                    learning_rate_mm: 0.2,
                 },
                 Stage {
                     downsample: 2,
                     blur_px: 1.0,
-                    smoothing_mm: 8.0,
-                    iterations: 30,
-                    learning_rate_mm: 0.05,
+                    smoothing_mm: 2.0,
+                    iterations: 40,
+                    learning_rate_mm: 0.02,
                 },
                 Stage {
                     downsample: 1,
                     blur_px: 0.0,
-                    smoothing_mm: 6.0,
-                    iterations: 40,
-                    learning_rate_mm: 0.02,
+                    smoothing_mm: 1.0,
+                    iterations: 30,
+                    learning_rate_mm: 0.01,
                 },
             ],
             regather_every: 5,
@@ -102,6 +122,8 @@ impl Default for RefineOptions {
             loss: LossKind::VarianceWeighted,
             gather: GatherOptions::default(),
             fd_step_mm: 1e-3,
+            lr_final: 0.2,
+            anchor_weight: 0.0,
         }
     }
 }
@@ -473,6 +495,12 @@ pub fn refine_height(
         let mut x: Vec<f64> = (0..graph.len())
             .map(|k| f64::from(heights_img.data[graph.texel(k)]))
             .collect();
+        let x0: Vec<f64> = {
+            let init = resample_height(height0, w, h);
+            (0..graph.len())
+                .map(|k| f64::from(init.data[graph.texel(k)]))
+                .collect()
+        };
         let mut u = apply(&x);
         let mut adam = Adam::new(graph.len(), stage.learning_rate_mm);
         adam.uniform = true;
@@ -506,16 +534,27 @@ pub fn refine_height(
                 scale,
                 opts.fd_step_mm,
             );
-            losses.push(l / norm);
+            let n_active = graph.len() as f64;
+            let anchor: f64 = x.iter().zip(&x0).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
+                * opts.anchor_weight
+                / n_active;
+            let l_total = l / norm + anchor;
+            losses.push(l_total);
+            let frac = it as f64 / (stage.iterations.max(2) - 1) as f64;
+            adam.learning_rate =
+                stage.learning_rate_mm * opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0));
             step_no += 1;
             monitor.progress(
                 "geometry",
                 step_no as u64,
                 total_steps as u64,
-                Some(l / norm),
+                Some(l_total),
             );
             let mut gx: Vec<f64> = (0..graph.len())
-                .map(|k| grad[graph.texel(k)] / norm)
+                .map(|k| {
+                    grad[graph.texel(k)] / norm
+                        + 2.0 * opts.anchor_weight * (x[k] - x0[k]) / n_active
+                })
                 .collect();
             solver.solve_in_place(&mut gx)?;
             adam.step(&mut u, &gx);
@@ -654,5 +693,39 @@ mod tests {
         let rmse = metrics::height_rmse_mm(&r.height_mm, &p.truth.height_mm, &p.truth.mask);
         eprintln!("flat start: Hausdorff {before:.3} mm → {after:.3} mm, RMSE {rmse:.3} mm; loss {:.4} → {:.4}", r.losses[0], r.losses.last().unwrap());
         assert!(after < 0.5 * before, "{before} → {after}");
+    }
+
+    #[test]
+    fn a_strong_anchor_holds_the_initial_shape() {
+        // The spring's gradient is the exact derivative of its term: with it dominating,
+        // a refinement from a flat start must stay near flat where one without it moves.
+        let p = testkit::problem(ModelKind::Basic, 32, 1);
+        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
+        let flat = FloatImage::new(p.truth.width, p.truth.height);
+        let g = BasicGlobals {
+            roughness_front: 0.2,
+            roughness_back: 0.45,
+            ior: 1.45,
+        };
+        let moved = |anchor_weight: f64| {
+            let opts = RefineOptions {
+                globals: g,
+                anchor_weight,
+                stages: vec![Stage {
+                    downsample: 2,
+                    blur_px: 1.0,
+                    smoothing_mm: 12.0,
+                    iterations: 20,
+                    learning_rate_mm: 0.2,
+                }],
+                ..Default::default()
+            };
+            let r = refine_height(&p.bundle, &all, &flat, &p.truth.mask, &opts, &Silent).unwrap();
+            metrics::height_rmse_mm(&r.height_mm, &flat, &p.truth.mask)
+        };
+        let (free, held) = (moved(0.0), moved(1e4));
+        eprintln!("RMS change from flat: free {free:.4} mm, anchored {held:.4} mm");
+        assert!(free > 0.2, "{free}");
+        assert!(held < 0.1 * free, "{held} vs {free}");
     }
 }

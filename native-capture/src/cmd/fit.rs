@@ -45,7 +45,7 @@ pub struct Args {
     /// Texels along y of the fitted textures.
     #[arg(long, default_value_t = 256)]
     pub resolution: usize,
-    /// Iterations per phase, e.g. `geometry=90,basic=40,layered=200` (any subset);
+    /// Iterations per phase, e.g. `geometry=150,basic=40,layered=200` (any subset);
     /// `geometry` scales the refinement's stages.
     #[arg(long, value_delimiter = ',')]
     pub iterations: Vec<String>,
@@ -100,7 +100,7 @@ struct Iterations {
 
 fn parse_iterations(list: &[String]) -> Result<Iterations> {
     let mut it = Iterations {
-        geometry: 90,
+        geometry: 150,
         basic: 40,
         layered: 200,
     };
@@ -288,7 +288,10 @@ pub fn run(args: Args) -> Result<()> {
             coarse_basic_iterations: 15,
             ..Default::default()
         };
-        let scale = it.geometry as f64 / 90.0;
+        // `geometry` is the refinement's total steps, spread over its stages as the
+        // defaults are.
+        let default_steps: usize = gopts.refine.stages.iter().map(|s| s.iterations).sum();
+        let scale = it.geometry as f64 / default_steps.max(1) as f64;
         for s in &mut gopts.refine.stages {
             s.iterations = ((s.iterations as f64) * scale).round() as usize;
         }
@@ -320,6 +323,8 @@ pub fn run(args: Args) -> Result<()> {
             "phase": "geometry", "seconds": secs, "losses": g.losses,
             "iterations": g.losses.len(), "edge_points": g.initial.edge_points_mm.len(),
             "coarse_globals": g.globals,
+            "anchor_weight": g.anchor_weight,
+            "anchor_candidates": g.candidates.iter().map(|(w, l)| json!({"anchor_weight": w, "profile_loss": l})).collect::<Vec<_>>(),
         });
         if let Some(t) = &truth {
             if (t.width, t.height) == (g.height_mm.width, g.height_mm.height) {

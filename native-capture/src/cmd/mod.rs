@@ -10,5 +10,6 @@ pub mod fit;
 pub mod mask;
 pub mod process;
 pub mod render;
+pub mod sensitivity;
 pub mod simulate;
 pub mod validate;

@@ -1,0 +1,112 @@
+//! `lamina sensitivity` on a small simulated bundle and its ground truth: a table per loss,
+//! `sensitivity.json` with finite, positive sensitivities for every capture and parameter,
+//! the figure, and one line for bad input.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::{Command, Output};
+
+fn lamina(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lamina"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
+    let sim = lamina(&[
+        "simulate",
+        "--material",
+        "example:leaf",
+        "--model",
+        "basic",
+        "--rig",
+        "paper",
+        "--resolution",
+        "204x170",
+        "--texture-resolution",
+        "24",
+        "--spp",
+        "1",
+        "--holdout",
+        "f3",
+        "--out",
+        &d("leaf.lamina"),
+        "--truth",
+        &d("truth.laminamat"),
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let out = lamina(&[
+        "sensitivity",
+        &d("leaf.lamina"),
+        &d("truth.laminamat"),
+        "--out",
+        &d("sens"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    for loss in ["l2", "tone_mapped", "variance_weighted"] {
+        assert!(table.contains(&format!("loss {loss}")), "{table}");
+    }
+    let rec: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("sens/sensitivity.json")).unwrap())
+            .unwrap();
+    let captures = rec["captures"].as_array().unwrap();
+    // The held-out light's captures never enter.
+    assert!(!captures.is_empty());
+    assert!(
+        captures
+            .iter()
+            .all(|c| !c.as_str().unwrap().ends_with("_f3")),
+        "{captures:?}"
+    );
+    let losses = rec["losses"].as_array().unwrap();
+    assert_eq!(losses.len(), 3);
+    for l in losses {
+        let values = l["values"].as_array().unwrap();
+        assert_eq!(values.len(), captures.len());
+        for row in values {
+            let row = row.as_array().unwrap();
+            assert_eq!(row.len(), 6, "three textures and three globals");
+            assert!(
+                row.iter()
+                    .all(|v| v.as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)),
+                "{row:?}"
+            );
+        }
+        assert!(l["imbalance"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|v| v.as_f64().unwrap() >= 1.0));
+    }
+    let svg = std::fs::read_to_string(dir.path().join("sens/sensitivity.svg")).unwrap();
+    assert!(
+        svg.starts_with("<svg") && svg.contains("variance_weighted"),
+        "figure"
+    );
+
+    // Bad input: one line naming the problem.
+    let bad = lamina(&[
+        "sensitivity",
+        &d("leaf.lamina"),
+        &d("missing.laminamat"),
+        "--out",
+        &d("x"),
+    ]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("missing.laminamat"), "{err}");
+}

@@ -24,6 +24,8 @@ pub mod adam;
 pub mod albedo_init;
 pub mod basic;
 pub mod colormap;
+#[cfg(test)]
+mod figures;
 pub mod layered;
 pub mod loss;
 pub mod obs;

@@ -48,14 +48,14 @@
 //! the defaults take 2.0 s per step and 26 s for the initial variance table
 //! (`full_size_step_time`, an ignored test); unloaded, about half.
 //!
-//! Total variation (isotropic, smoothed: [`total_variation`]) on each texture channel —
+//! Total variation (isotropic, smoothed: [`super::loss::total_variation`]) on each texture channel —
 //! the albedos and the *log* thicknesses (thickness varies over decades) — couples
 //! neighbouring texels, with weight `tv_weight / texels` so that it does not grow with
 //! the resolution.
 
 use super::adam::Adam;
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
-use super::loss::{median_radiance, total_variation, LossKind};
+use super::loss::{median_radiance, total_variation_owned, LossKind};
 use super::obs::{Obs, Observations};
 use super::texdual::TexDual;
 use super::{check_cancel, FitError, Monitor};
@@ -68,6 +68,8 @@ use crate::material::{Material, ModelKind};
 use crate::math::{Dual, Real, Sampler};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+pub mod tiles;
 
 /// Settings of the layered phase.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -491,6 +493,11 @@ pub struct LayeredState {
     /// Mean/variance table per observation; not checkpointed (re-measured on resume).
     #[serde(skip)]
     stats: Vec<ObsStat>,
+    /// Whether each texel's random streams are keyed by its grid index `j · width + i`
+    /// instead of its position in `Observations::texels`: a fit split into tiles
+    /// ([`tiles`]) then draws the same numbers per texel as the whole.
+    #[serde(default)]
+    pub keyed_by_texel: bool,
 }
 
 impl LayeredState {
@@ -513,6 +520,17 @@ impl LayeredState {
     /// The loss-weight table (tests, diagnostics).
     pub fn stats(&self) -> &[ObsStat] {
         &self.stats
+    }
+}
+
+impl LayeredState {
+    /// The random-stream key of the `k`-th observed texel.
+    fn key(&self, obs: &Observations, k: usize) -> usize {
+        if self.keyed_by_texel {
+            obs.texels[k] as usize
+        } else {
+            k
+        }
     }
 }
 
@@ -548,7 +566,10 @@ fn measure_stats(
         }
         let list = obs.of(k);
         *out = vec![ObsStat::default(); list.len()];
-        let mut rng = Sampler::new(opts.seed ^ 0x7ab1_e000, texel_stream(state.iteration, k));
+        let mut rng = Sampler::new(
+            opts.seed ^ 0x7ab1_e000,
+            texel_stream(state.iteration, state.key(obs, k)),
+        );
         for c in 0..3 {
             let slab = Slab::new(&channel(&tex[k], &g, c));
             for (o, st) in list.iter().zip(out.iter_mut()) {
@@ -581,6 +602,19 @@ pub fn start(
             "no texel is observed by any capture".into(),
         ));
     }
+    start_with(obs, init, opts, false, monitor)
+}
+
+/// [`start`] for any observations (a tile may observe nothing), its random streams keyed
+/// as `keyed_by_texel` says.
+pub fn start_with(
+    obs: &Observations,
+    init: &LayeredStart,
+    opts: &LayeredFitOptions,
+    keyed_by_texel: bool,
+    monitor: &dyn Monitor,
+) -> Result<LayeredState, FitError> {
+    opts.check()?;
     if init.texels.len() != obs.len() {
         return Err(FitError::Invalid(format!(
             "layered start has {} texels, the observations {}",
@@ -612,6 +646,7 @@ pub fn start(
         texels: n,
         observations: obs.obs.len(),
         stats: Vec::new(),
+        keyed_by_texel,
     };
     state.stats = measure_stats(&state, obs, opts, monitor)?;
     Ok(state)
@@ -630,15 +665,16 @@ struct Evaluation {
     updates: Vec<Vec<(u32, ObsStat)>>,
 }
 
-/// The loss and its gradient at `(theta_*)`, paths sampled at `base` (the same except in
-/// finite-difference tests), with the random numbers of step `iteration`.
-fn evaluate(
+/// Every texel's share of one step: its data loss, normaliser, physical gradients and
+/// table updates at `eval`, paths sampled at the state's point, with the random numbers
+/// of step `iteration`; and the parameters at `eval`.
+fn texel_terms(
     state: &LayeredState,
     obs: &Observations,
     opts: &LayeredFitOptions,
     eval: (&[f64], &[f64], &[f64]),
     iteration: usize,
-) -> Evaluation {
+) -> (Vec<TexelGrad>, Vec<TexelParams>, LayeredGlobals) {
     let n = state.texels;
     let (tex0, g0) = (state.texel_params(), state.globals());
     let (tex, g) = (texels_of(eval.0, eval.1), globals_of(eval.2));
@@ -658,15 +694,18 @@ fn evaluate(
             &at,
             opts,
             scale,
-            texel_stream(iteration, k),
+            texel_stream(iteration, state.key(obs, k)),
         );
     });
-    let norm: f64 = out.iter().map(|t| t.norm).sum::<f64>().max(1e-300);
-    let loss = out.iter().map(|t| t.loss).sum::<f64>() / norm;
-    // Physical gradients → unconstrained.
+    (out, tex, g)
+}
+
+/// The texture gradients in the unconstrained coordinates from the texels' physical ones,
+/// divided by the loss's normaliser `norm`.
+fn texture_gradients(out: &[TexelGrad], tex: &[TexelParams], norm: f64) -> (Vec<f64>, Vec<f64>) {
+    let n = out.len();
     let mut ga = vec![0.0; 6 * n];
     let mut gt = vec![0.0; 6 * n];
-    let mut gg = [0.0; 5];
     for (k, t) in out.iter().enumerate() {
         for c in 0..3 {
             ga[6 * k + c] = t.grad[c] / norm * albedo_slope(tex[k][0][c]);
@@ -674,50 +713,124 @@ fn evaluate(
             gt[6 * k + c] = t.grad[6 + c] / norm * tex[k][2][c];
             gt[6 * k + 3 + c] = t.grad[9 + c] / norm * tex[k][3][c];
         }
-        for (a, b) in gg.iter_mut().zip(t.glob) {
-            *a += b / norm;
+    }
+    (ga, gt)
+}
+
+/// The globals' gradient in the unconstrained coordinates from the summed physical one.
+fn globals_gradient(
+    glob: [f64; 5],
+    g: &LayeredGlobals,
+    norm: f64,
+    opts: &LayeredFitOptions,
+) -> [f64; 5] {
+    if !opts.fit_globals {
+        return [0.0; 5];
+    }
+    let slope = globals_slope(g);
+    let mut gg = [0.0; 5];
+    for ((a, b), s) in gg.iter_mut().zip(glob).zip(slope) {
+        *a = b / norm * s;
+    }
+    gg
+}
+
+/// Total variation over the texture grid, per channel (the albedos and the log
+/// thicknesses), of the texels `texels` (grid indices) with parameters `tex` and of the
+/// `halo` texels (another tile's, fixed here); its value counts only the terms `texels`
+/// own, its gradient (added into `ga`, `gt`, unconstrained) is that of every term.
+/// `lambda` is `tv_weight` over the whole fit's texel count.
+#[allow(clippy::too_many_arguments)]
+fn tv_terms(
+    width: usize,
+    height: usize,
+    texels: &[u32],
+    tex: &[TexelParams],
+    halo: (&[u32], &[TexelParams]),
+    lambda: f64,
+    ga: &mut [f64],
+    gt: &mut [f64],
+) -> f64 {
+    let (w, h) = (width, height);
+    let mut active = vec![false; w * h];
+    let mut owned = vec![false; w * h];
+    for &t in texels {
+        active[t as usize] = true;
+        owned[t as usize] = true;
+    }
+    for &t in halo.0 {
+        active[t as usize] = true;
+    }
+    let owned = (!halo.0.is_empty()).then_some(owned.as_slice());
+    let mut tv = 0.0;
+    let mut vals = vec![0.0; w * h];
+    let mut grid = vec![0.0; w * h];
+    for q in 0..12 {
+        // q < 6: albedo (front RGB, back RGB) in value; else log thickness.
+        let (layer, c) = ((q % 6) / 3, q % 3);
+        let value = |p: &TexelParams| {
+            if q < 6 {
+                p[layer][c]
+            } else {
+                p[2 + layer][c].ln()
+            }
+        };
+        for (k, &t) in texels.iter().enumerate() {
+            vals[t as usize] = value(&tex[k]);
+        }
+        for (&t, p) in halo.0.iter().zip(halo.1) {
+            vals[t as usize] = value(p);
+        }
+        grid.iter_mut().for_each(|x| *x = 0.0);
+        tv += total_variation_owned(&vals, w, h, &active, owned, lambda, 1e-3, &mut grid);
+        for (k, &t) in texels.iter().enumerate() {
+            let d = grid[t as usize];
+            let i = 6 * k + 3 * layer + c;
+            if q < 6 {
+                ga[i] += d * albedo_slope(tex[k][layer][c]);
+            } else {
+                gt[i] += d;
+            }
         }
     }
-    let slope = globals_slope(&g);
-    for (a, s) in gg.iter_mut().zip(slope) {
-        *a *= s;
+    tv
+}
+
+/// The loss and its gradient at `(theta_*)`, paths sampled at the state's point (the same
+/// except in finite-difference tests), with the random numbers of step `iteration`.
+fn evaluate(
+    state: &LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    eval: (&[f64], &[f64], &[f64]),
+    iteration: usize,
+) -> Evaluation {
+    let n = state.texels;
+    let (out, tex, g) = texel_terms(state, obs, opts, eval, iteration);
+    let norm: f64 = out.iter().map(|t| t.norm).sum::<f64>().max(1e-300);
+    let loss = out.iter().map(|t| t.loss).sum::<f64>() / norm;
+    // Physical gradients → unconstrained.
+    let (mut ga, mut gt) = texture_gradients(&out, &tex, norm);
+    let mut glob = [0.0; 5];
+    for t in &out {
+        for (a, b) in glob.iter_mut().zip(t.glob) {
+            *a += b;
+        }
     }
-    if !opts.fit_globals {
-        gg = [0.0; 5];
-    }
-    // Total variation over the texture grid, per channel.
+    let gg = globals_gradient(glob, &g, norm, opts);
     let mut tv = 0.0;
     if opts.tv_weight > 0.0 {
-        let (w, h) = (obs.width, obs.height);
-        let mut active = vec![false; w * h];
-        for &t in &obs.texels {
-            active[t as usize] = true;
-        }
         let lambda = opts.tv_weight / n as f64;
-        let mut vals = vec![0.0; w * h];
-        let mut grid = vec![0.0; w * h];
-        for q in 0..12 {
-            // q < 6: albedo (front RGB, back RGB) in value; else log thickness.
-            let (layer, c) = ((q % 6) / 3, q % 3);
-            for (k, &t) in obs.texels.iter().enumerate() {
-                vals[t as usize] = if q < 6 {
-                    tex[k][layer][c]
-                } else {
-                    tex[k][2 + layer][c].ln()
-                };
-            }
-            grid.iter_mut().for_each(|x| *x = 0.0);
-            tv += total_variation(&vals, w, h, &active, lambda, 1e-3, &mut grid);
-            for (k, &t) in obs.texels.iter().enumerate() {
-                let d = grid[t as usize];
-                let i = 6 * k + 3 * layer + c;
-                if q < 6 {
-                    ga[i] += d * albedo_slope(tex[k][layer][c]);
-                } else {
-                    gt[i] += d;
-                }
-            }
-        }
+        tv = tv_terms(
+            obs.width,
+            obs.height,
+            &obs.texels,
+            &tex,
+            (&[], &[]),
+            lambda,
+            &mut ga,
+            &mut gt,
+        );
     }
     Evaluation {
         loss,
@@ -726,6 +839,58 @@ fn evaluate(
         g_thickness: gt,
         g_globals: gg,
         updates: out.into_iter().map(|t| t.updates).collect(),
+    }
+}
+
+/// The learning rates' decay factor at step `it`: geometric, to `lr_final` at the last
+/// iteration.
+fn lr_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
+    let frac = it as f64 / (opts.iterations.max(2) - 1) as f64;
+    opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0))
+}
+
+/// Adam on the textures with gradients `ga`, `gt` (unconstrained), the coordinates kept in
+/// their boxes, and the loss-weight table updated.
+fn texture_step(
+    state: &mut LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    ga: &[f64],
+    gt: &[f64],
+    updates: Vec<Vec<(u32, ObsStat)>>,
+) {
+    let decay = lr_decay(opts, state.iteration);
+    state.adam_albedo.learning_rate = opts.lr_albedo * decay;
+    state.adam_thickness.learning_rate = opts.lr_thickness * decay;
+    state.adam_albedo.step(&mut state.theta_albedo, ga);
+    state.adam_thickness.step(&mut state.theta_thickness, gt);
+    for a in &mut state.theta_albedo {
+        *a = a.clamp(ALBEDO_THETA.0, ALBEDO_THETA.1);
+    }
+    let (t0, t1) = (THICKNESS_RANGE.0.ln(), THICKNESS_RANGE.1.ln());
+    for t in &mut state.theta_thickness {
+        *t = t.clamp(t0, t1);
+    }
+    for (k, ups) in updates.into_iter().enumerate() {
+        let base = obs.offsets[k] as usize;
+        for (j, st) in ups {
+            state.stats[base + j as usize] = st;
+        }
+    }
+}
+
+/// Adam on the globals (unconstrained), kept in their box.
+fn globals_step(
+    adam: &mut Adam,
+    theta: &mut [f64],
+    gg: &[f64; 5],
+    opts: &LayeredFitOptions,
+    it: usize,
+) {
+    if opts.fit_globals {
+        adam.learning_rate = opts.lr_globals * lr_decay(opts, it);
+        adam.step(theta, gg);
+        clamp_globals(theta);
     }
 }
 
@@ -749,37 +914,14 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
-    // Learning-rate schedule: geometric decay to `lr_final` at the last iteration.
-    let frac = it as f64 / (opts.iterations.max(2) - 1) as f64;
-    let decay = opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0));
-    state.adam_albedo.learning_rate = opts.lr_albedo * decay;
-    state.adam_thickness.learning_rate = opts.lr_thickness * decay;
-    state.adam_globals.learning_rate = opts.lr_globals * decay;
-    state
-        .adam_albedo
-        .step(&mut state.theta_albedo, &ev.g_albedo);
-    state
-        .adam_thickness
-        .step(&mut state.theta_thickness, &ev.g_thickness);
-    if opts.fit_globals {
-        state
-            .adam_globals
-            .step(&mut state.theta_globals, &ev.g_globals);
-        clamp_globals(&mut state.theta_globals);
-    }
-    for a in &mut state.theta_albedo {
-        *a = a.clamp(ALBEDO_THETA.0, ALBEDO_THETA.1);
-    }
-    let (t0, t1) = (THICKNESS_RANGE.0.ln(), THICKNESS_RANGE.1.ln());
-    for t in &mut state.theta_thickness {
-        *t = t.clamp(t0, t1);
-    }
-    for (k, ups) in ev.updates.into_iter().enumerate() {
-        let base = obs.offsets[k] as usize;
-        for (j, st) in ups {
-            state.stats[base + j as usize] = st;
-        }
-    }
+    texture_step(state, obs, opts, &ev.g_albedo, &ev.g_thickness, ev.updates);
+    globals_step(
+        &mut state.adam_globals,
+        &mut state.theta_globals,
+        &ev.g_globals,
+        opts,
+        it,
+    );
     state.iteration += 1;
     state.losses.push(ev.loss);
     monitor.progress(

@@ -90,6 +90,26 @@ pub fn total_variation(
     eps: f64,
     grad: &mut [f64],
 ) -> f64 {
+    total_variation_owned(values, width, height, active, None, lambda, eps, grad)
+}
+
+/// [`total_variation`] where only the terms of texels set in `owned` (each texel owns
+/// the term of its forward differences) count toward the returned value, while the
+/// gradient of every term is added. A texture split into tiles with a one-texel halo of
+/// its neighbours' values: each tile owns its texels' terms, so the tiles' values sum to
+/// the whole texture's, and each tile's gradient at its own texels is exact (the
+/// halo's terms that involve them are included).
+#[allow(clippy::too_many_arguments)]
+pub fn total_variation_owned(
+    values: &[f64],
+    width: usize,
+    height: usize,
+    active: &[bool],
+    owned: Option<&[bool]>,
+    lambda: f64,
+    eps: f64,
+    grad: &mut [f64],
+) -> f64 {
     let mut tv = 0.0;
     for j in 0..height {
         for i in 0..width {
@@ -101,7 +121,9 @@ pub fn total_variation(
             let dy = (j + 1 < height && active[k + width]).then(|| values[k + width] - values[k]);
             let (gx, gy) = (dx.unwrap_or(0.0), dy.unwrap_or(0.0));
             let m = (gx * gx + gy * gy + eps * eps).sqrt();
-            tv += m - eps;
+            if owned.is_none_or(|o| o[k]) {
+                tv += m - eps;
+            }
             let s = lambda / m;
             if let Some(d) = dx {
                 grad[k + 1] += s * d;

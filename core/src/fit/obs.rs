@@ -95,6 +95,25 @@ pub struct GatherOptions {
     pub min_view_cos: f64,
     /// Pixels within this many pixels of the camera mask's edge are dropped (mixed pixels).
     pub mask_margin_px: usize,
+    /// Only texels inside this rectangle are gathered (a tile of a fit split over
+    /// workers, [`super::tiled`]); `None`: the whole texture.
+    pub region: Option<TexelRect>,
+}
+
+/// A rectangle of texels: columns `x0..x1`, rows `y0..y1` (half-open).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct TexelRect {
+    pub x0: usize,
+    pub y0: usize,
+    pub x1: usize,
+    pub y1: usize,
+}
+
+impl TexelRect {
+    /// Whether texel `(i, j)` lies inside.
+    pub fn contains(&self, i: usize, j: usize) -> bool {
+        i >= self.x0 && i < self.x1 && j >= self.y0 && j < self.y1
+    }
 }
 
 impl Default for GatherOptions {
@@ -102,6 +121,7 @@ impl Default for GatherOptions {
         Self {
             min_view_cos: 0.15,
             mask_margin_px: 1,
+            region: None,
         }
     }
 }
@@ -314,7 +334,7 @@ pub fn gather(
             return;
         }
         for i in 0..w {
-            if !mask.is_set(i, j) {
+            if !mask.is_set(i, j) || opts.region.is_some_and(|r| !r.contains(i, j)) {
                 continue;
             }
             let (x, n) = texel_frame(height_mm, &m.object_plane, i, j);

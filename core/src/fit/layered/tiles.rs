@@ -1,0 +1,898 @@
+//! The layered phase split by texture tiles, for workers that share no memory (the
+//! browser's Web Workers): each tile holds the state of its own texels, a coordinator
+//! holds the globals, and they exchange a few numbers per step.
+//!
+//! ## Why the split is exact
+//! The data loss is `L = N / D`, `N = Σ_texels w r_A r_B`, `D = Σ_texels Σ_o w y²`: both
+//! are sums over texels, so each tile computes its texels' partial `N`, `D`, physical
+//! texture gradients and the globals' partial physical gradient; the coordinator sums
+//! `N`, `D` and the globals' gradient over tiles, steps the globals (Adam), and sends `D`
+//! back, with which each tile finishes its texture gradients (`∂/D`) and steps its own
+//! textures (Adam is per coordinate, so per-tile Adam states are the whole one's). Random
+//! numbers are keyed by the grid index of each texel ([`super::LayeredState::keyed_by_texel`]),
+//! so a tile draws what the unsplit fit (keyed likewise) draws for the same texel. The
+//! loss scale (the median observed radiance) is the median over all tiles' observations,
+//! computed by the coordinator from the tiles' radiances; the TV weight's texel count is
+//! the whole fit's.
+//!
+//! Total variation couples neighbouring texels. Each texel owns the term of its forward
+//! differences (`loss::total_variation_owned`); a tile evaluates TV over its texels plus a
+//! **one-texel halo** — the current values of the neighbouring tiles' texels that touch it
+//! (8-neighbourhood, corners included: the term owned by the texel left of a tile involves
+//! the one below it), sent by the coordinator before each step from the tiles' borders
+//! after the previous step. The terms a tile owns then see exactly the values the unsplit
+//! fit sees, and so do the halo terms that involve its texels: the split step equals the
+//! unsplit one up to the order of floating-point sums (tested).
+//!
+//! ## Protocol (one step)
+//! 1. coordinator → every tile: [`TileStep`] (iteration, globals, scale, texel count, halo);
+//!    tile → coordinator: [`TilePartial`] ([`TileFit::partial`]);
+//! 2. coordinator ([`TileCoordinator::reduce`]): sums, steps the globals, → [`TileApply`];
+//!    tile ([`TileFit::apply`]): steps its textures, → its border for the next halo.
+
+use super::{
+    check_sizes, globals_gradient, globals_of, globals_step, layered_params, measure_stats,
+    start_with, texel_terms, texels_of, texture_gradients, texture_step, theta_of_globals,
+    tv_terms, LayeredFit, LayeredFitOptions, LayeredState, TexelGrad,
+};
+use crate::bundle::Bundle;
+use crate::fit::adam::Adam;
+use crate::fit::albedo_init::TexelParams;
+use crate::fit::albedo_init::{albedo_mapping, InitOptions, LayeredGlobals, LayeredStart};
+use crate::fit::loss::median_radiance;
+use crate::fit::obs::{gather, GatherOptions, Observations, TexelRect};
+use crate::fit::{check_cancel, pipeline, FitError, Monitor};
+use crate::layered::walk::{Estimator, WalkConfig};
+use crate::material::{Material, ModelKind};
+use serde::{Deserialize, Serialize};
+
+/// Texels of other tiles: grid indices and their 12 unconstrained coordinates (albedo
+/// logits front RGB, back RGB, then log thicknesses front RGB, back RGB).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Halo {
+    pub texels: Vec<u32>,
+    pub theta: Vec<[f64; 12]>,
+}
+
+/// What the coordinator sends every tile before a step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TileStep {
+    pub iteration: usize,
+    pub theta_globals: Vec<f64>,
+    /// The loss's brightness scale over all tiles.
+    pub scale: f64,
+    /// Observed texels over all tiles (the TV weight).
+    pub total_texels: usize,
+    pub halo: Halo,
+}
+
+/// A tile's share of a step.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TilePartial {
+    pub iteration: usize,
+    /// `Σ w r_A r_B` over the tile's texels.
+    pub loss: f64,
+    /// `Σ w y²` over the tile's texels.
+    pub norm: f64,
+    /// The globals' physical gradient of `N` (not yet divided by `D`).
+    pub glob: [f64; 5],
+    /// The TV terms the tile owns.
+    pub tv: f64,
+}
+
+/// What the coordinator sends back once it has every partial.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TileApply {
+    pub iteration: usize,
+    /// `D`, summed over tiles.
+    pub norm: f64,
+    /// The step's relative data loss `N / D` (recorded by the tiles too).
+    pub loss: f64,
+}
+
+/// The gradient of a step between [`TileFit::partial`] and [`TileFit::apply`].
+#[derive(Clone, Debug)]
+struct Pending {
+    iteration: usize,
+    out: Vec<TexelGrad>,
+    tex: Vec<TexelParams>,
+    tv_albedo: Vec<f64>,
+    tv_thickness: Vec<f64>,
+}
+
+/// One tile's part of a layered fit (serde: its checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TileFit {
+    pub rect: TexelRect,
+    pub state: LayeredState,
+    #[serde(skip)]
+    pending: Option<Pending>,
+}
+
+fn theta12(state: &LayeredState, k: usize) -> [f64; 12] {
+    let mut t = [0.0; 12];
+    t[..6].copy_from_slice(&state.theta_albedo[6 * k..6 * k + 6]);
+    t[6..].copy_from_slice(&state.theta_thickness[6 * k..6 * k + 6]);
+    t
+}
+
+impl TileFit {
+    /// A tile's state at `init` (per texel of `obs`, the tile's observations).
+    pub fn start(
+        obs: &Observations,
+        rect: TexelRect,
+        init: &LayeredStart,
+        opts: &LayeredFitOptions,
+        monitor: &dyn Monitor,
+    ) -> Result<Self, FitError> {
+        if let Some(&t) = obs
+            .texels
+            .iter()
+            .find(|&&t| !rect.contains(t as usize % obs.width, t as usize / obs.width))
+        {
+            return Err(FitError::Invalid(format!(
+                "tile {rect:?}: observed texel {t} lies outside it"
+            )));
+        }
+        Ok(Self {
+            rect,
+            state: start_with(obs, init, opts, true, monitor)?,
+            pending: None,
+        })
+    }
+
+    /// The tile's observed radiances (all channels), for the coordinator's scale.
+    pub fn radiances(obs: &Observations) -> Vec<f32> {
+        obs.obs.iter().flat_map(|o| o.radiance).collect()
+    }
+
+    /// Step 1: the tile's share of step `req.iteration`.
+    pub fn partial(
+        &mut self,
+        obs: &Observations,
+        opts: &LayeredFitOptions,
+        req: &TileStep,
+        monitor: &dyn Monitor,
+    ) -> Result<TilePartial, FitError> {
+        check_cancel(monitor)?;
+        opts.check()?;
+        let st = &mut self.state;
+        check_sizes(st, obs)?;
+        if req.iteration != st.iteration {
+            return Err(FitError::Invalid(format!(
+                "tile {:?} is at iteration {}, asked for {}",
+                self.rect, st.iteration, req.iteration
+            )));
+        }
+        if req.theta_globals.len() != 5 || req.halo.texels.len() != req.halo.theta.len() {
+            return Err(FitError::Invalid("malformed tile step request".into()));
+        }
+        if let Some(&t) = req
+            .halo
+            .texels
+            .iter()
+            .find(|&&t| t as usize >= obs.width * obs.height)
+        {
+            return Err(FitError::Invalid(format!(
+                "halo texel {t} outside the texture"
+            )));
+        }
+        st.theta_globals.clone_from(&req.theta_globals);
+        st.scale = req.scale;
+        if st.stats.len() != obs.obs.len() {
+            st.stats = measure_stats(st, obs, opts, monitor)?;
+        }
+        let theta = (
+            st.theta_albedo.clone(),
+            st.theta_thickness.clone(),
+            st.theta_globals.clone(),
+        );
+        let (out, tex, _) =
+            texel_terms(st, obs, opts, (&theta.0, &theta.1, &theta.2), st.iteration);
+        let mut p = TilePartial {
+            iteration: st.iteration,
+            ..Default::default()
+        };
+        for t in &out {
+            p.loss += t.loss;
+            p.norm += t.norm;
+            for (a, b) in p.glob.iter_mut().zip(t.glob) {
+                *a += b;
+            }
+        }
+        let n = out.len();
+        let (mut ga, mut gt) = (vec![0.0; 6 * n], vec![0.0; 6 * n]);
+        if opts.tv_weight > 0.0 {
+            let a: Vec<f64> = req
+                .halo
+                .theta
+                .iter()
+                .flat_map(|t| t[..6].to_vec())
+                .collect();
+            let b: Vec<f64> = req
+                .halo
+                .theta
+                .iter()
+                .flat_map(|t| t[6..].to_vec())
+                .collect();
+            let halo_tex = texels_of(&a, &b);
+            let lambda = opts.tv_weight / req.total_texels.max(1) as f64;
+            p.tv = tv_terms(
+                obs.width,
+                obs.height,
+                &obs.texels,
+                &tex,
+                (&req.halo.texels, &halo_tex),
+                lambda,
+                &mut ga,
+                &mut gt,
+            );
+        }
+        self.pending = Some(Pending {
+            iteration: st.iteration,
+            out,
+            tex,
+            tv_albedo: ga,
+            tv_thickness: gt,
+        });
+        Ok(p)
+    }
+
+    /// Step 2: the textures' Adam step with the summed normaliser; returns the tile's
+    /// border (for the neighbours' halos).
+    pub fn apply(
+        &mut self,
+        obs: &Observations,
+        opts: &LayeredFitOptions,
+        a: &TileApply,
+    ) -> Result<Halo, FitError> {
+        check_sizes(&self.state, obs)?;
+        let p = match self.pending.take() {
+            Some(p) if p.iteration == a.iteration && a.iteration == self.state.iteration => p,
+            _ => {
+                return Err(FitError::Invalid(format!(
+                    "tile {:?}: no evaluated step {} to apply",
+                    self.rect, a.iteration
+                )))
+            }
+        };
+        let norm = a.norm.max(1e-300);
+        let (mut ga, mut gt) = texture_gradients(&p.out, &p.tex, norm);
+        for (x, y) in ga.iter_mut().zip(&p.tv_albedo) {
+            *x += y;
+        }
+        for (x, y) in gt.iter_mut().zip(&p.tv_thickness) {
+            *x += y;
+        }
+        let updates = p.out.into_iter().map(|t| t.updates).collect();
+        texture_step(&mut self.state, obs, opts, &ga, &gt, updates);
+        self.state.iteration += 1;
+        self.state.losses.push(a.loss);
+        Ok(self.border(obs))
+    }
+
+    /// The tile's texels on its rectangle's edge, which neighbouring tiles' halos need.
+    pub fn border(&self, obs: &Observations) -> Halo {
+        let r = self.rect;
+        let mut h = Halo::default();
+        for (k, &t) in obs.texels.iter().enumerate() {
+            let (i, j) = (t as usize % obs.width, t as usize / obs.width);
+            if i == r.x0 || i + 1 == r.x1 || j == r.y0 || j + 1 == r.y1 {
+                h.texels.push(t);
+                h.theta.push(theta12(&self.state, k));
+            }
+        }
+        h
+    }
+
+    /// The tile's fit so far (its texels, in `obs.texels` order; the globals last sent).
+    pub fn fit(&self) -> LayeredFit {
+        self.state.fit()
+    }
+}
+
+/// The halo of tile `rect` on a `width`-wide grid: the border texels of other tiles in
+/// the one-texel ring around it.
+pub fn halo_for(rect: TexelRect, width: usize, borders: &[Halo]) -> Halo {
+    let mut h = Halo::default();
+    for b in borders {
+        for (&t, th) in b.texels.iter().zip(&b.theta) {
+            let (i, j) = (t as usize % width, t as usize / width);
+            let ring = i + 1 >= rect.x0 && i <= rect.x1 && j + 1 >= rect.y0 && j <= rect.y1;
+            if ring && !rect.contains(i, j) {
+                h.texels.push(t);
+                h.theta.push(*th);
+            }
+        }
+    }
+    h
+}
+
+/// The coordinator's state: the globals and their Adam, the step count and the losses
+/// (serde: its checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TileCoordinator {
+    pub iteration: usize,
+    pub theta_globals: Vec<f64>,
+    adam_globals: Adam,
+    /// Relative data loss before each step.
+    pub losses: Vec<f64>,
+    /// Data loss plus TV before each step.
+    pub objective: Vec<f64>,
+    pub scale: f64,
+    pub total_texels: usize,
+}
+
+impl TileCoordinator {
+    /// Starts at `globals`, with the tiles' observed texel count and radiances.
+    pub fn new(
+        globals: &LayeredGlobals,
+        opts: &LayeredFitOptions,
+        total_texels: usize,
+        radiances: impl Iterator<Item = f32>,
+    ) -> Self {
+        Self {
+            iteration: 0,
+            theta_globals: theta_of_globals(globals),
+            adam_globals: Adam::new(5, opts.lr_globals),
+            losses: Vec::new(),
+            objective: Vec::new(),
+            scale: median_radiance(radiances),
+            total_texels,
+        }
+    }
+
+    pub fn globals(&self) -> LayeredGlobals {
+        globals_of(&self.theta_globals)
+    }
+
+    /// The request of the next step, with the tile's halo.
+    pub fn request(&self, halo: Halo) -> TileStep {
+        TileStep {
+            iteration: self.iteration,
+            theta_globals: self.theta_globals.clone(),
+            scale: self.scale,
+            total_texels: self.total_texels,
+            halo,
+        }
+    }
+
+    /// Sums the tiles' partials, steps the globals and returns what every tile applies.
+    pub fn reduce(
+        &mut self,
+        partials: &[TilePartial],
+        opts: &LayeredFitOptions,
+    ) -> Result<TileApply, FitError> {
+        if let Some(p) = partials.iter().find(|p| p.iteration != self.iteration) {
+            return Err(FitError::Invalid(format!(
+                "a tile answered for iteration {}, the coordinator is at {}",
+                p.iteration, self.iteration
+            )));
+        }
+        let norm = partials.iter().map(|p| p.norm).sum::<f64>().max(1e-300);
+        let loss = partials.iter().map(|p| p.loss).sum::<f64>() / norm;
+        let tv: f64 = partials.iter().map(|p| p.tv).sum();
+        let mut glob = [0.0; 5];
+        for p in partials {
+            for (a, b) in glob.iter_mut().zip(p.glob) {
+                *a += b;
+            }
+        }
+        let g = self.globals();
+        let gg = globals_gradient(glob, &g, norm, opts);
+        let it = self.iteration;
+        globals_step(
+            &mut self.adam_globals,
+            &mut self.theta_globals,
+            &gg,
+            opts,
+            it,
+        );
+        self.iteration += 1;
+        self.losses.push(loss);
+        self.objective.push(loss + tv);
+        Ok(TileApply {
+            iteration: it,
+            norm,
+            loss,
+        })
+    }
+}
+
+/// A whole fit from its tiles: per tile its observed texels (grid indices) and
+/// parameters; returns observations with those texels (ascending, no observations: what
+/// [`LayeredFit::to_material`] needs) and the fit.
+pub fn assemble(
+    width: usize,
+    height: usize,
+    parts: &[(Vec<u32>, Vec<TexelParams>)],
+    globals: LayeredGlobals,
+    losses: Vec<f64>,
+) -> Result<(Observations, LayeredFit), FitError> {
+    let mut all: Vec<(u32, TexelParams)> = Vec::new();
+    for (t, p) in parts {
+        if t.len() != p.len() {
+            return Err(FitError::Invalid(
+                "tile texels and parameters differ in length".into(),
+            ));
+        }
+        all.extend(t.iter().copied().zip(p.iter().copied()));
+    }
+    all.sort_by_key(|(t, _)| *t);
+    if all.windows(2).any(|w| w[0].0 == w[1].0)
+        || all.iter().any(|(t, _)| *t as usize >= width * height)
+    {
+        return Err(FitError::Invalid(
+            "tiles overlap or lie outside the texture".into(),
+        ));
+    }
+    let obs = Observations {
+        width,
+        height,
+        texels: all.iter().map(|(t, _)| *t).collect(),
+        offsets: vec![0; all.len() + 1],
+        obs: Vec::new(),
+    };
+    let fit = LayeredFit {
+        globals,
+        texels: all.into_iter().map(|(_, p)| p).collect(),
+        losses,
+    };
+    Ok((obs, fit))
+}
+
+/// The observations of `obs` whose texel lies inside `rect` (what [`gather`] with that
+/// region gives).
+pub fn restrict(obs: &Observations, rect: TexelRect) -> Observations {
+    let mut o = Observations {
+        width: obs.width,
+        height: obs.height,
+        offsets: vec![0],
+        ..Default::default()
+    };
+    for (k, &t) in obs.texels.iter().enumerate() {
+        if rect.contains(t as usize % obs.width, t as usize / obs.width) {
+            o.texels.push(t);
+            o.obs.extend_from_slice(obs.of(k));
+            o.offsets.push(o.obs.len() as u32);
+        }
+    }
+    o
+}
+
+/// `n` horizontal bands of the texture with about the same number of mask texels each
+/// (a tile per worker; bands keep each tile's halo to two rows).
+pub fn bands(mask: &crate::image::GrayImage, n: usize) -> Vec<TexelRect> {
+    let (w, h) = (mask.width, mask.height);
+    let n = n.clamp(1, h.max(1));
+    let rows: Vec<usize> = (0..h)
+        .map(|j| (0..w).filter(|&i| mask.is_set(i, j)).count())
+        .collect();
+    let mut cum = vec![0usize; h + 1];
+    for (j, r) in rows.iter().enumerate() {
+        cum[j + 1] = cum[j] + r;
+    }
+    let total = cum[h];
+    // Band k starts at the first row where the rows above hold k/n of the mask, at least a
+    // row after the band before it and leaving a row for every band after it.
+    let mut starts = vec![0usize];
+    for k in 1..n {
+        let first = (1..h).find(|&r| cum[r] * n >= k * total).unwrap_or(h - 1);
+        starts.push(first.max(starts[k - 1] + 1).min(h - (n - k)));
+    }
+    starts.push(h);
+    starts
+        .windows(2)
+        .map(|s| TexelRect {
+            x0: 0,
+            y0: s[0],
+            x1: w,
+            y1: s[1],
+        })
+        .collect()
+}
+
+/// Relative RMSE of held-out observations with the fitted parameters:
+/// `Σ (F̂ E − y)², Σ y²` over the channels of every held-out observation of a texel the
+/// fit holds (`F̂` from `samples` paths per channel), and the count of observations used.
+/// The held-out score in texture space: the same observations as the fit's, from the
+/// captures it never used.
+pub fn holdout_sums(
+    train: &Observations,
+    fit: &LayeredFit,
+    holdout: &Observations,
+    samples: u64,
+    seed: u64,
+) -> (f64, f64, usize) {
+    let cfg = WalkConfig {
+        estimator: Estimator::Preintegrated,
+        max_bounces: 32,
+    };
+    let (mut num, mut den, mut n) = (0.0, 0.0, 0);
+    for (k, &t) in holdout.texels.iter().enumerate() {
+        let Ok(q) = train.texels.binary_search(&t) else {
+            continue;
+        };
+        let Some(tp) = fit.texels.get(q) else {
+            continue;
+        };
+        let p = layered_params(tp, &fit.globals);
+        for (m, o) in holdout.of(k).iter().enumerate() {
+            let f = crate::layered::eval(
+                &p,
+                o.wi(),
+                o.wo(),
+                cfg,
+                samples,
+                seed,
+                (u64::from(t) << 16) | m as u64,
+            );
+            for c in 0..3 {
+                let y = f64::from(o.radiance[c]);
+                let d = f.mean[c] * f64::from(o.irradiance[c]) - y;
+                num += d * d;
+                den += y * y;
+            }
+            n += 1;
+        }
+    }
+    (num, den, n)
+}
+
+/// A tile of a refinement from a fitted material (`lamina fit`'s layered phase on the
+/// material's shape): the tile's training and held-out observations and its state. A
+/// basic material starts by albedo mapping (as `lamina fit`), a layered one from its own
+/// textures and globals.
+pub struct MaterialTile {
+    pub train: Observations,
+    pub holdout: Observations,
+    pub fit: TileFit,
+    /// The starting globals (the coordinator's start).
+    pub globals: LayeredGlobals,
+}
+
+/// The observations of a tile: training captures and held-out ones.
+pub fn tile_observations(
+    bundle: &Bundle,
+    material: &Material,
+    rect: TexelRect,
+    monitor: &dyn Monitor,
+) -> Result<(Observations, Observations), FitError> {
+    if bundle.manifest.object_plane != material.object_plane {
+        return Err(FitError::Invalid(
+            "the material's object_plane differs from the bundle's: not a fit of this bundle"
+                .into(),
+        ));
+    }
+    let opts = GatherOptions {
+        region: Some(rect),
+        ..Default::default()
+    };
+    let train = pipeline::training_captures(bundle);
+    if train.is_empty() {
+        return Err(FitError::Invalid(
+            "every capture is held out: nothing to fit".into(),
+        ));
+    }
+    let held: Vec<usize> = (0..bundle.manifest.captures.len())
+        .filter(|&k| bundle.manifest.captures[k].holdout)
+        .collect();
+    let t = gather(
+        bundle,
+        &material.height_mm,
+        &material.mask,
+        &train,
+        &opts,
+        monitor,
+    )?;
+    let h = gather(
+        bundle,
+        &material.height_mm,
+        &material.mask,
+        &held,
+        &opts,
+        monitor,
+    )?;
+    Ok((t, h))
+}
+
+/// The layered start of `material` at the observed texels of `obs`.
+pub fn material_start(
+    material: &Material,
+    obs: &Observations,
+    init: &InitOptions,
+    monitor: &dyn Monitor,
+) -> Result<LayeredStart, FitError> {
+    match material.model {
+        ModelKind::Basic => {
+            let bfit = pipeline::basic_fit_of(material, obs)?;
+            albedo_mapping(&bfit, init, monitor)
+        }
+        ModelKind::Layered => {
+            let lp0 = material.layered_at(0, 0);
+            let globals = LayeredGlobals {
+                roughness_front: lp0.roughness_front,
+                roughness_back: lp0.roughness_back,
+                g_front: lp0.g_front,
+                g_back: lp0.g_back,
+                ior: lp0.ior,
+            };
+            let texels = obs
+                .texels
+                .iter()
+                .map(|&t| {
+                    let lp = material.layered_at(t as usize % obs.width, t as usize / obs.width);
+                    [
+                        lp.albedo_front,
+                        lp.albedo_back,
+                        lp.thickness_front,
+                        lp.thickness_back,
+                    ]
+                })
+                .collect();
+            Ok(LayeredStart { globals, texels })
+        }
+    }
+}
+
+impl MaterialTile {
+    /// Gathers the tile's observations and starts its state.
+    pub fn start(
+        bundle: &Bundle,
+        material: &Material,
+        rect: TexelRect,
+        opts: &LayeredFitOptions,
+        init: &InitOptions,
+        monitor: &dyn Monitor,
+    ) -> Result<Self, FitError> {
+        let (train, holdout) = tile_observations(bundle, material, rect, monitor)?;
+        let start = material_start(material, &train, init, monitor)?;
+        let fit = TileFit::start(&train, rect, &start, opts, monitor)?;
+        Ok(Self {
+            train,
+            holdout,
+            fit,
+            globals: start.globals,
+        })
+    }
+
+    /// Gathers the tile's observations again and takes up a checkpointed state.
+    pub fn resume(
+        bundle: &Bundle,
+        material: &Material,
+        fit: TileFit,
+        monitor: &dyn Monitor,
+    ) -> Result<Self, FitError> {
+        let (train, holdout) = tile_observations(bundle, material, fit.rect, monitor)?;
+        check_sizes(&fit.state, &train)?;
+        let globals = fit.state.globals();
+        Ok(Self {
+            train,
+            holdout,
+            fit,
+            globals,
+        })
+    }
+
+    /// Held-out sums of the tile at its current parameters ([`holdout_sums`]).
+    pub fn holdout(&self, samples: u64, seed: u64) -> (f64, f64, usize) {
+        holdout_sums(&self.train, &self.fit.fit(), &self.holdout, samples, seed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::synthetic;
+    use super::super::{start_with, step};
+    use super::*;
+    use crate::fit::Silent;
+    use crate::image::GrayImage;
+
+    fn mask_of(o: &Observations) -> GrayImage {
+        let mut m = GrayImage::new(o.width, o.height);
+        for &t in &o.texels {
+            m.data[t as usize] = 255;
+        }
+        m
+    }
+
+    #[test]
+    fn a_fit_split_into_tiles_takes_the_unsplit_steps() {
+        let (o, truth, tg) = synthetic(16, 64);
+        // A start away from the truth, so that the steps move everything.
+        let init = LayeredStart {
+            globals: LayeredGlobals {
+                roughness_front: tg.roughness_front * 1.3,
+                ior: tg.ior + 0.1,
+                ..tg
+            },
+            texels: truth
+                .iter()
+                .enumerate()
+                .map(|(k, t)| {
+                    let mut u = *t;
+                    u[0][k % 3] *= 0.8;
+                    u[3][(k + 1) % 3] *= 1.5;
+                    u
+                })
+                .collect(),
+        };
+        let opts = LayeredFitOptions {
+            iterations: 4,
+            tv_weight: 0.5,
+            globals_fraction: 0.5,
+            variance_samples: 4,
+            ..Default::default()
+        };
+        let steps = 3;
+        let mut whole = start_with(&o, &init, &opts, true, &Silent).unwrap();
+        for _ in 0..steps {
+            step(&mut whole, &o, &opts, &Silent).unwrap();
+        }
+        let rects = bands(&mask_of(&o), 3);
+        assert_eq!(rects.len(), 3);
+        let tile_of = |r: TexelRect| {
+            let to = restrict(&o, r);
+            let sub = LayeredStart {
+                globals: init.globals,
+                texels: to
+                    .texels
+                    .iter()
+                    .map(|t| init.texels[o.texels.binary_search(t).unwrap()])
+                    .collect(),
+            };
+            let f = TileFit::start(&to, r, &sub, &opts, &Silent).unwrap();
+            (to, f)
+        };
+        let mut tiles: Vec<(Observations, TileFit)> = rects.iter().map(|&r| tile_of(r)).collect();
+        assert!(tiles.iter().all(|(to, _)| to.len() > 10));
+        assert_eq!(tiles.iter().map(|(to, _)| to.len()).sum::<usize>(), o.len());
+        let radiances: Vec<f32> = tiles
+            .iter()
+            .flat_map(|(to, _)| TileFit::radiances(to))
+            .collect();
+        let mut coord = TileCoordinator::new(&init.globals, &opts, o.len(), radiances.into_iter());
+        assert_eq!(coord.scale, whole.scale);
+        let mut borders: Vec<Halo> = tiles.iter().map(|(to, f)| f.border(to)).collect();
+        for _ in 0..steps {
+            let partials: Vec<TilePartial> = tiles
+                .iter_mut()
+                .zip(&rects)
+                .map(|((to, f), r)| {
+                    let req = coord.request(halo_for(*r, o.width, &borders));
+                    f.partial(to, &opts, &req, &Silent).unwrap()
+                })
+                .collect();
+            let apply = coord.reduce(&partials, &opts).unwrap();
+            borders = tiles
+                .iter_mut()
+                .map(|(to, f)| f.apply(to, &opts, &apply).unwrap())
+                .collect();
+        }
+        // The same losses and parameters, up to the order of floating-point sums.
+        let close = |a: f64, b: f64, what: &str| {
+            assert!(
+                (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs())),
+                "{what}: split {a} vs whole {b}"
+            )
+        };
+        for (a, b) in coord.losses.iter().zip(&whole.losses) {
+            close(*a, *b, "loss");
+        }
+        assert_eq!(coord.losses.len(), steps);
+        for (a, b) in coord.theta_globals.iter().zip(&whole.theta_globals) {
+            close(*a, *b, "global");
+        }
+        let mut moved = 0.0f64;
+        for (to, f) in &tiles {
+            assert_eq!(f.state.iteration, steps);
+            for (k, t) in to.texels.iter().enumerate() {
+                let q = o.texels.binary_search(t).unwrap();
+                for c in 0..6 {
+                    close(
+                        f.state.theta_albedo[6 * k + c],
+                        whole.theta_albedo[6 * q + c],
+                        "albedo",
+                    );
+                    close(
+                        f.state.theta_thickness[6 * k + c],
+                        whole.theta_thickness[6 * q + c],
+                        "thickness",
+                    );
+                }
+            }
+        }
+        let w0 = start_with(&o, &init, &opts, true, &Silent).unwrap();
+        for (a, b) in whole.theta_albedo.iter().zip(&w0.theta_albedo) {
+            moved = moved.max((a - b).abs());
+        }
+        assert!(moved > 1e-3, "the steps moved the albedos by {moved}");
+        // TV's coupling matters here: without its halo a tile's TV differs.
+        let fresh: Vec<(Observations, TileFit)> = rects.iter().map(|&r| tile_of(r)).collect();
+        let b: Vec<Halo> = fresh.iter().map(|(to, f)| f.border(to)).collect();
+        let (to, f) = &fresh[1];
+        let c0 = TileCoordinator::new(
+            &init.globals,
+            &opts,
+            o.len(),
+            o.obs.iter().flat_map(|x| x.radiance),
+        );
+        let with = f
+            .clone()
+            .partial(
+                to,
+                &opts,
+                &c0.request(halo_for(rects[1], o.width, &b)),
+                &Silent,
+            )
+            .unwrap();
+        let without = f
+            .clone()
+            .partial(to, &opts, &c0.request(Halo::default()), &Silent)
+            .unwrap();
+        assert!(with.tv > without.tv, "{} vs {}", with.tv, without.tv);
+        assert_eq!(with.loss, without.loss);
+    }
+
+    #[test]
+    fn gathering_a_region_gives_the_restricted_observations() {
+        let p = crate::fit::testkit::problem(ModelKind::Layered, 16, 1);
+        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
+        let g = |region| {
+            gather(
+                &p.bundle,
+                &p.truth.height_mm,
+                &p.truth.mask,
+                &all,
+                &GatherOptions {
+                    region,
+                    ..Default::default()
+                },
+                &Silent,
+            )
+            .unwrap()
+        };
+        let full = g(None);
+        let r = TexelRect {
+            x0: 3,
+            y0: 5,
+            x1: 11,
+            y1: 12,
+        };
+        let part = g(Some(r));
+        let want = restrict(&full, r);
+        assert!(part.len() > 5 && part.len() < full.len());
+        assert_eq!(part.texels, want.texels);
+        assert_eq!(part.offsets, want.offsets);
+        assert_eq!(part.obs, want.obs);
+    }
+
+    #[test]
+    fn bands_cover_the_texture_with_balanced_mask_counts() {
+        let mut m = GrayImage::new(10, 40);
+        for j in 10..40 {
+            for i in 0..(j / 4) {
+                m.data[j * 10 + i] = 255;
+            }
+        }
+        let b = bands(&m, 4);
+        assert_eq!(b.len(), 4);
+        assert_eq!(b[0].y0, 0);
+        assert_eq!(b[3].y1, 40);
+        let counts: Vec<usize> = b
+            .iter()
+            .map(|r| {
+                (r.y0..r.y1)
+                    .map(|j| (0..10).filter(|&i| m.is_set(i, j)).count())
+                    .sum()
+            })
+            .collect();
+        let total: usize = counts.iter().sum();
+        for (w, r) in b.windows(2).zip(&counts) {
+            assert_eq!(w[0].y1, w[1].y0);
+            assert!(*r * 4 < 2 * total, "{counts:?}");
+        }
+        assert_eq!(bands(&m, 1).len(), 1);
+        assert_eq!(bands(&m, 100).len(), 40);
+    }
+}

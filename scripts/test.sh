@@ -15,10 +15,10 @@ cargo build -p lamina-core --no-default-features --target wasm32-unknown-unknown
 cargo build -p lamina-web --target wasm32-unknown-unknown --locked
 echo "== tests"
 cargo test --workspace --locked
-echo "== web: wasm-bindgen-test in headless Chromium"
+echo "== web: wasm-bindgen-test in headless Chromium (the page's bindings; the fit API in a dedicated worker)"
 (cd web && CHROMEDRIVER=/usr/bin/chromedriver WASM_BINDGEN_TEST_TIMEOUT=300 \
   CARGO_TARGET_WASM32_UNKNOWN_UNKNOWN_RUNNER=wasm-bindgen-test-runner \
-  cargo test -p lamina-web --target wasm32-unknown-unknown --locked --test wasm)
+  cargo test -p lamina-web --target wasm32-unknown-unknown --locked --test wasm --test fit_worker)
 echo "== web: page build and end-to-end tests (WebGPU on SwiftShader, WebGL2)"
 cargo xtask www
 ref="$(mktemp -d)/demo-basic-400x300.rgba"
@@ -51,3 +51,18 @@ done
 echo "== glTF export of the simulated truth, checked by the Khronos glTF validator"
 cargo run -q -p lamina-native --profile test --locked -- export "$sim/truth.laminamat" --gltf "$sim/truth.glb" --table-nodes 4
 (cd www && LAMINA_GLB="$sim/truth.glb" node --test e2e/gltf.test.mjs)
+echo "== web: fits in Web Workers (WebGL2 tier only: the fit is wasm on the CPU, the tier only changes the viewer)"
+# A layered leaf seen by the paper rig with two lights held out, and the same leaf's basic
+# example (its shape is the bundle's) as the material to refine.
+lamina simulate --material example:leaf --rig paper --resolution 96x80 --texture-resolution 32 --spp 16 \
+  --holdout f2,b1 --out "$sim/fit.lamina"
+lamina simulate --material example:leaf --model basic --rig paper --resolution 8x8 --texture-resolution 32 \
+  --spp 1 --out "$sim/fit-start-sim.lamina" --truth "$sim/fit-start.laminamat"
+# Every capture held out: nothing to fit (the workers' error must reach the page).
+lamina simulate --material example:leaf --rig paper --resolution 8x8 --texture-resolution 32 --spp 1 \
+  --holdout front0,front1,front2,back0 --out "$sim/fit-heldout.lamina"
+mkdir -p "$sim/fit-out"
+(cd www && LAMINA_FIT_BUNDLE="$sim/fit.lamina" LAMINA_FIT_MATERIAL="$sim/fit-start.laminamat" \
+  LAMINA_HELDOUT_BUNDLE="$sim/fit-heldout.lamina" LAMINA_FIT_OUT="$sim/fit-out" node --test e2e/fit.test.mjs)
+lamina validate "$sim/fit-out/refined.laminamat"
+(cd www && LAMINA_GLB="$sim/fit-out/refined.glb" node --test e2e/gltf.test.mjs)

@@ -1,6 +1,7 @@
 // Lamina's page: wires the wasm viewer (lamina-web) to the canvas and the controls.
 // Everything runs here, in the browser: files are read locally, nothing is uploaded.
 import init, { createViewer } from "./pkg/lamina_web.js";
+import { setupFit } from "./fit.js";
 
 const $ = (id) => document.getElementById(id);
 const canvas = $("view");
@@ -249,6 +250,8 @@ async function main() {
     state.viewer.loadDemo(128);
     fillSelects();
     wire();
+    state.refresh = () => { fillSelects(); status(); };
+    setupFit(state, showError);
     state.ready = true;
     status();
     requestAnimationFrame(loop);

@@ -4,6 +4,7 @@
 #[cfg(target_arch = "wasm32")]
 pub mod app;
 pub mod compare;
+pub mod fit;
 pub mod lobe;
 pub mod shaders;
 pub mod tables;

@@ -1,0 +1,72 @@
+// A layered refinement in the real page with every worker busy (BENCHMARKS.md), run by
+// hand after `cargo xtask www`:
+//
+//   node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]
+//
+// Serves www/ on 127.0.0.1, opens it in headless /usr/bin/chromium (playwright-core, the
+// WebGL2 tier: the fit runs in wasm on the CPU), hands both files to the page's fit panel
+// and times, inside the page: the preparation (every worker reading the bundle, gathering
+// its tile's observations, albedo mapping, the variance table), each iteration (wall time
+// of a step of the pool, and each worker's compute time of its tile), and end to end.
+// Checkpoints, the held-out error and the viewer's update run once, at the end.
+import http from "node:http";
+import fs from "node:fs";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const [bundle, material, itArg = "20", workersArg = "8"] = process.argv.slice(2);
+if (!bundle || !material) {
+  console.error("usage: node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]");
+  process.exit(2);
+}
+const WWW = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
+const TYPES = { ".html": "text/html", ".js": "text/javascript", ".wasm": "application/wasm" };
+const FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+  "--disable-sync", "--no-first-run", "--disable-quic"];
+
+const server = http.createServer((req, res) => {
+  const rel = new URL(req.url, "http://x").pathname.slice(1) || "index.html";
+  const file = path.resolve(WWW, rel);
+  if (!file.startsWith(WWW) || rel.includes("..") || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
+    res.writeHead(404).end("not found");
+    return;
+  }
+  res.writeHead(200, { "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream" });
+  res.end(fs.readFileSync(file));
+});
+await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
+const base = `http://127.0.0.1:${server.address().port}/`;
+const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args: FLAGS, headless: true });
+try {
+  const page = await browser.newPage();
+  await page.goto(base);
+  await page.waitForFunction(() => window.lamina && (window.lamina.ready || window.lamina.failed), null, { timeout: 180000 });
+  await page.fill("#fit-iterations", itArg);
+  await page.fill("#fit-every", itArg);
+  await page.fill("#fit-workers", workersArg);
+  await page.setInputFiles("#fit-bundle", bundle);
+  await page.setInputFiles("#fit-material", material);
+  const t0 = Date.now();
+  await page.click("#fit-start");
+  await page.waitForFunction(() => window.lamina.fit.done || window.lamina.fit.error, null, { timeout: 3600000 });
+  const wall = (Date.now() - t0) / 1000;
+  const r = await page.evaluate(() => {
+    const f = window.lamina.fit;
+    return { error: f.error, workers: f.workers, prepareMs: f.prepareMs, stepMs: f.stepMs, workerMs: f.workerMs,
+      losses: f.losses, holdout: f.holdout, info: document.getElementById("fit-info").textContent,
+      cores: navigator.hardwareConcurrency, endMs: f.endedAt - f.startedAt };
+  });
+  if (r.error) throw new Error(r.error);
+  const mean = (a) => a.reduce((x, y) => x + y, 0) / a.length;
+  const perWorker = r.workerMs[0].map((_, k) => mean(r.workerMs.map((w) => w[k])) / 1000);
+  console.log(JSON.stringify({
+    bundle: path.basename(bundle), material: path.basename(material), iterations: +itArg, workers: r.workers,
+    cores: r.cores, info: r.info, prepare_s: r.prepareMs / 1000, iteration_s: mean(r.stepMs) / 1000,
+    worker_compute_s: perWorker, end_to_end_s: r.endMs / 1000, wall_s: wall,
+    loss_first: r.losses[0], loss_last: r.losses[r.losses.length - 1], holdout: r.holdout,
+  }, null, 1));
+} finally {
+  await browser.close();
+  server.close();
+}

@@ -8,7 +8,8 @@
 // and times, inside the page: the preparation (every worker reading the bundle, gathering
 // its tile's observations, albedo mapping, the variance table), each iteration (wall time
 // of a step of the pool, and each worker's compute time of its tile), and end to end.
-// Checkpoints, the held-out error and the viewer's update run once, at the end.
+// Checkpoints, the held-out error and the viewer's update run once, at the end. The viewer
+// shows a texture (no progressive rendering to compete with the workers for the CPU).
 import http from "node:http";
 import fs from "node:fs";
 import path from "node:path";
@@ -42,6 +43,9 @@ try {
   const page = await browser.newPage();
   await page.goto(base);
   await page.waitForFunction(() => window.lamina && (window.lamina.ready || window.lamina.failed), null, { timeout: 180000 });
+  // No GPU here: a texture view, so that the layered view's progressive rendering does not
+  // take CPU from the workers.
+  await page.evaluate(() => window.lamina.viewer.setView("texture:0"));
   await page.fill("#fit-iterations", itArg);
   await page.fill("#fit-every", itArg);
   await page.fill("#fit-workers", workersArg);

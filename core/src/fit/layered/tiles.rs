@@ -492,11 +492,14 @@ pub fn bands(mask: &crate::image::GrayImage, n: usize) -> Vec<TexelRect> {
         .collect()
 }
 
-/// Relative RMSE of held-out observations with the fitted parameters:
-/// `Σ (F̂ E − y)², Σ y²` over the channels of every held-out observation of a texel the
-/// fit holds (`F̂` from `samples` paths per channel), and the count of observations used.
-/// The held-out score in texture space: the same observations as the fit's, from the
-/// captures it never used.
+/// Relative RMSE of held-out observations with the fitted parameters: sums
+/// `Σ (F E − y)², Σ y²` over the channels of every held-out observation of a texel the fit
+/// holds, and the count of observations used; `√(num/den)` is the relative RMSE. The
+/// held-out score in texture space: the same observations as the fit's, from the captures
+/// it never used. `F` is estimated without bias *in the square* as the fit's loss is: two
+/// independent estimates `F̂_A`, `F̂_B` of `samples` paths each give
+/// `(F̂_A E − y)(F̂_B E − y)`, whose mean is `(F E − y)²` (the square of one estimate would
+/// add its Monte Carlo variance, which at a few paths dominates near specular views).
 pub fn holdout_sums(
     train: &Observations,
     fit: &LayeredFit,
@@ -518,25 +521,18 @@ pub fn holdout_sums(
         };
         let p = layered_params(tp, &fit.globals);
         for (m, o) in holdout.of(k).iter().enumerate() {
-            let f = crate::layered::eval(
-                &p,
-                o.wi(),
-                o.wo(),
-                cfg,
-                samples,
-                seed,
-                (u64::from(t) << 16) | m as u64,
-            );
+            let stream = (u64::from(t) << 17) | ((m as u64) << 1);
+            let fa = crate::layered::eval(&p, o.wi(), o.wo(), cfg, samples, seed, stream);
+            let fb = crate::layered::eval(&p, o.wi(), o.wo(), cfg, samples, seed, stream | 1);
             for c in 0..3 {
-                let y = f64::from(o.radiance[c]);
-                let d = f.mean[c] * f64::from(o.irradiance[c]) - y;
-                num += d * d;
+                let (y, e) = (f64::from(o.radiance[c]), f64::from(o.irradiance[c]));
+                num += (fa.mean[c] * e - y) * (fb.mean[c] * e - y);
                 den += y * y;
             }
             n += 1;
         }
     }
-    (num, den, n)
+    (num.max(0.0), den, n)
 }
 
 /// A tile of a refinement from a fitted material (`lamina fit`'s layered phase on the
@@ -832,6 +828,62 @@ mod tests {
             .unwrap();
         assert!(with.tv > without.tv, "{} vs {}", with.tv, without.tv);
         assert_eq!(with.loss, without.loss);
+    }
+
+    #[test]
+    fn the_held_out_score_is_unbiased_in_the_square() {
+        // Targets rendered from the truth with many paths: at the truth the score is near
+        // zero whatever the paths per estimate (the square of one noisy estimate would
+        // report its Monte Carlo noise instead); away from it, clearly larger.
+        let (o, truth, tg) = synthetic(16, 512);
+        let at = |texels: Vec<TexelParams>| {
+            let fit = LayeredFit {
+                globals: tg,
+                texels,
+                losses: vec![],
+            };
+            let (num, den, n) = holdout_sums(&o, &fit, &o, 4, 3);
+            assert_eq!(n, o.obs.len());
+            (num / den).sqrt()
+        };
+        let exact = at(truth.clone());
+        let off = at(truth
+            .iter()
+            .map(|t| {
+                let mut u = *t;
+                u[0] = u[0].map(|a| a * 0.85);
+                u
+            })
+            .collect());
+        // One 4-path estimate squared, for comparison.
+        let fit = LayeredFit {
+            globals: tg,
+            texels: truth.clone(),
+            losses: vec![],
+        };
+        let cfg = WalkConfig {
+            estimator: Estimator::Preintegrated,
+            max_bounces: 32,
+        };
+        let (mut naive, mut den) = (0.0, 0.0);
+        for k in 0..o.len() {
+            let p = layered_params(&fit.texels[k], &tg);
+            for (m, ob) in o.of(k).iter().enumerate() {
+                let f =
+                    crate::layered::eval(&p, ob.wi(), ob.wo(), cfg, 4, 5, (k * 1000 + m) as u64);
+                for c in 0..3 {
+                    let y = f64::from(ob.radiance[c]);
+                    naive += (f.mean[c] * f64::from(ob.irradiance[c]) - y).powi(2);
+                    den += y * y;
+                }
+            }
+        }
+        let naive = (naive / den).sqrt();
+        eprintln!(
+            "held-out score at the truth {exact}, 15 % off {off}, one estimate squared {naive}"
+        );
+        assert!(exact < 0.5 * naive, "{exact} vs {naive}");
+        assert!(off > 2.0 * exact, "{off} vs {exact}");
     }
 
     #[test]

@@ -1,14 +1,15 @@
 // A layered refinement in the real page with every worker busy (BENCHMARKS.md), run by
 // hand after `cargo xtask www`:
 //
-//   node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]
+//   node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers] [every]
 //
 // Serves www/ on 127.0.0.1, opens it in headless /usr/bin/chromium (playwright-core, the
 // WebGL2 tier: the fit runs in wasm on the CPU), hands both files to the page's fit panel
 // and times, inside the page: the preparation (every worker reading the bundle, gathering
 // its tile's observations, albedo mapping, the variance table), each iteration (wall time
 // of a step of the pool, and each worker's compute time of its tile), and end to end.
-// Checkpoints, the held-out error and the viewer's update run once, at the end. The viewer
+// Checkpoints, the held-out error and the viewer's update run every `every` iterations
+// (default: once, at the end). The viewer
 // shows a texture (no progressive rendering to compete with the workers for the CPU).
 import http from "node:http";
 import fs from "node:fs";
@@ -16,7 +17,7 @@ import path from "node:path";
 import { fileURLToPath } from "node:url";
 import { chromium } from "playwright-core";
 
-const [bundle, material, itArg = "20", workersArg = "8"] = process.argv.slice(2);
+const [bundle, material, itArg = "20", workersArg = "8", everyArg] = process.argv.slice(2);
 if (!bundle || !material) {
   console.error("usage: node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]");
   process.exit(2);
@@ -47,7 +48,7 @@ try {
   // take CPU from the workers.
   await page.evaluate(() => window.lamina.viewer.setView("texture:0"));
   await page.fill("#fit-iterations", itArg);
-  await page.fill("#fit-every", itArg);
+  await page.fill("#fit-every", everyArg ?? itArg);
   await page.fill("#fit-workers", workersArg);
   await page.setInputFiles("#fit-bundle", bundle);
   await page.setInputFiles("#fit-material", material);
@@ -68,7 +69,7 @@ try {
     bundle: path.basename(bundle), material: path.basename(material), iterations: +itArg, workers: r.workers,
     cores: r.cores, info: r.info, prepare_s: r.prepareMs / 1000, iteration_s: mean(r.stepMs) / 1000,
     worker_compute_s: perWorker, end_to_end_s: r.endMs / 1000, wall_s: wall,
-    loss_first: r.losses[0], loss_last: r.losses[r.losses.length - 1], holdout: r.holdout,
+    every: +(everyArg ?? itArg), loss_first: r.losses[0], loss_last: r.losses[r.losses.length - 1], holdout: r.holdout,
   }, null, 1));
 } finally {
   await browser.close();

@@ -11,35 +11,17 @@
 // Checkpoints, the held-out error and the viewer's update run every `every` iterations
 // (default: once, at the end). The viewer
 // shows a texture (no progressive rendering to compete with the workers for the CPU).
-import http from "node:http";
 import fs from "node:fs";
 import path from "node:path";
-import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { serveWww, launch } from "../e2e/harness.mjs";
 
 const [bundle, material, itArg = "20", workersArg = "8", everyArg] = process.argv.slice(2);
 if (!bundle || !material) {
   console.error("usage: node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]");
   process.exit(2);
 }
-const WWW = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".wasm": "application/wasm" };
-const FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-  "--disable-sync", "--no-first-run", "--disable-quic"];
-
-const server = http.createServer((req, res) => {
-  const rel = new URL(req.url, "http://x").pathname.slice(1) || "index.html";
-  const file = path.resolve(WWW, rel);
-  if (!file.startsWith(WWW) || rel.includes("..") || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
-    res.writeHead(404).end("not found");
-    return;
-  }
-  res.writeHead(200, { "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream" });
-  res.end(fs.readFileSync(file));
-});
-await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
-const base = `http://127.0.0.1:${server.address().port}/`;
-const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args: FLAGS, headless: true });
+const { server, base } = await serveWww();
+const browser = await launch("WebGL2");
 try {
   const page = await browser.newPage();
   await page.goto(base);

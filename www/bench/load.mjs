@@ -10,39 +10,18 @@
 // filled (the bundle read, unzipped, validated, its EXR images and PNG masks decoded). It
 // then splits one load: `File.arrayBuffer()`, and lamina-web's `checkUpload` (unzip +
 // validation + decoding, the same parse as `loadFile`).
-import http from "node:http";
 import fs from "node:fs";
 import path from "node:path";
-import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { serveWww, launch } from "../e2e/harness.mjs";
 
 const [bundle, tier = "WebGPU", runsArg = "3"] = process.argv.slice(2);
 if (!bundle || !["WebGPU", "WebGL2"].includes(tier)) {
   console.error("usage: node www/bench/load.mjs BUNDLE.lamina [WebGPU|WebGL2] [runs]");
   process.exit(2);
 }
-const WWW = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".wasm": "application/wasm" };
-const BASE_FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-  "--disable-sync", "--no-first-run", "--disable-quic"];
-const WEBGPU_FLAGS = ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-vulkan=swiftshader",
-  "--use-angle=swiftshader"];
+const { server, base } = await serveWww();
 
-const server = http.createServer((req, res) => {
-  const rel = new URL(req.url, "http://x").pathname.slice(1) || "index.html";
-  const file = path.resolve(WWW, rel);
-  if (!file.startsWith(WWW) || rel.includes("..") || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
-    res.writeHead(404).end("not found");
-    return;
-  }
-  res.writeHead(200, { "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream" });
-  res.end(fs.readFileSync(file));
-});
-await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
-const base = `http://127.0.0.1:${server.address().port}/`;
-
-const args = tier === "WebGPU" ? [...BASE_FLAGS, ...WEBGPU_FLAGS] : BASE_FLAGS;
-const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args, headless: true });
+const browser = await launch(tier);
 try {
   const page = await browser.newPage({ viewport: { width: 1200, height: 800 } });
   await page.goto(base);

@@ -11,33 +11,15 @@
 // no request leaves 127.0.0.1.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import http from "node:http";
 import fs from "node:fs";
 import path from "node:path";
-import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { serveWww, launch } from "./harness.mjs";
 
-const WWW = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
 const { LAMINA_FIT_BUNDLE: BUNDLE, LAMINA_FIT_MATERIAL: MATERIAL, LAMINA_HELDOUT_BUNDLE: HELDOUT, LAMINA_FIT_OUT: OUT } = process.env;
-const FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-  "--disable-sync", "--no-first-run", "--disable-quic"];
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".wasm": "application/wasm" };
 
 let server, base;
 before(async () => {
-  server = http.createServer((req, res) => {
-    const url = new URL(req.url, "http://x");
-    const rel = url.pathname === "/" ? "index.html" : url.pathname.slice(1);
-    const file = path.resolve(WWW, rel);
-    if (!file.startsWith(WWW) || rel.includes("..") || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
-      res.writeHead(404).end("not found");
-      return;
-    }
-    res.writeHead(200, { "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream" });
-    res.end(fs.readFileSync(file));
-  });
-  await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
-  base = `http://127.0.0.1:${server.address().port}/`;
+  ({ server, base } = await serveWww());
 });
 after(() => server.close());
 
@@ -58,7 +40,7 @@ const mean = (a) => a.reduce((x, y) => x + y, 0) / a.length;
 
 test("fit in Web Workers: loss falls, held-out RMSE, resume after reload, cancel, downloads, local only",
   { timeout: 900000, skip: BUNDLE && MATERIAL ? false : "LAMINA_FIT_BUNDLE / LAMINA_FIT_MATERIAL not set" }, async () => {
-    const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args: FLAGS, headless: true });
+    const browser = await launch("WebGL2");
     const requests = [];
     try {
       const context = await browser.newContext({ acceptDownloads: true, viewport: { width: 1300, height: 900 } });

@@ -7,38 +7,18 @@
 // Every test runs on both tiers. Run by scripts/test.sh after `cargo xtask www`.
 import { test, before, after } from "node:test";
 import assert from "node:assert/strict";
-import http from "node:http";
 import fs from "node:fs";
 import path from "node:path";
-import { fileURLToPath } from "node:url";
-import { chromium } from "playwright-core";
+import { serveWww, launch } from "./harness.mjs";
 
-const WWW = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
 const REF = process.env.LAMINA_DEMO_REF;
 const [REF_W, REF_H] = [400, 300];
-const BASE_FLAGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-  "--disable-sync", "--no-first-run", "--disable-quic"];
-const WEBGPU_FLAGS = ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-vulkan=swiftshader",
-  "--use-angle=swiftshader"];
-const TYPES = { ".html": "text/html", ".js": "text/javascript", ".wasm": "application/wasm" };
 
 let server;
 let base;
 
 before(async () => {
-  server = http.createServer((req, res) => {
-    const url = new URL(req.url, "http://x");
-    const rel = url.pathname === "/" ? "index.html" : url.pathname.slice(1);
-    const file = path.resolve(WWW, rel);
-    if (!file.startsWith(WWW) || rel.includes("..") || !fs.existsSync(file) || !fs.statSync(file).isFile()) {
-      res.writeHead(404).end("not found");
-      return;
-    }
-    res.writeHead(200, { "Content-Type": TYPES[path.extname(file)] ?? "application/octet-stream" });
-    res.end(fs.readFileSync(file));
-  });
-  await new Promise((ok) => server.listen(0, "127.0.0.1", ok));
-  base = `http://127.0.0.1:${server.address().port}/`;
+  ({ server, base } = await serveWww());
 });
 
 after(() => server.close());
@@ -73,8 +53,7 @@ async function resize(page, w, h) {
 
 for (const tier of ["WebGPU", "WebGL2"]) {
   test(`${tier}: demo, reference image, bad upload, convergence, local only`, { timeout: 600000 }, async () => {
-    const args = tier === "WebGPU" ? [...BASE_FLAGS, ...WEBGPU_FLAGS] : BASE_FLAGS;
-    const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args, headless: true });
+    const browser = await launch(tier);
     const requests = [];
     try {
       const page = await browser.newPage({ viewport: { width: 1200, height: 800 } });
@@ -266,8 +245,7 @@ async function canvasPixels(page) {
 }
 
 for (const tier of ["WebGPU", "WebGL2"]) test(`${tier}: compare mode: simulated bundles, their truth, lamina render, an unrelated material`, { skip: !SIM, timeout: 600000 }, async () => {
-  const args = tier === "WebGPU" ? [...BASE_FLAGS, ...WEBGPU_FLAGS] : BASE_FLAGS;
-  const browser = await chromium.launch({ executablePath: "/usr/bin/chromium", args, headless: true });
+  const browser = await launch(tier);
   const requests = [];
   try {
     const page = await browser.newPage({ viewport: { width: 1200, height: 900 } });

@@ -294,22 +294,8 @@ pub fn profile_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::obs::{gather, GatherOptions};
     use crate::fit::{testkit, Silent};
     use crate::material::ModelKind;
-
-    fn observations(p: &testkit::Problem) -> Observations {
-        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
-        gather(
-            &p.bundle,
-            &p.truth.height_mm,
-            &p.truth.mask,
-            &all,
-            &GatherOptions::default(),
-            &Silent,
-        )
-        .unwrap()
-    }
 
     fn truth_globals(p: &testkit::Problem) -> BasicGlobals {
         BasicGlobals {
@@ -322,7 +308,7 @@ mod tests {
     #[test]
     fn globals_gradient_matches_finite_differences() {
         let p = testkit::problem(ModelKind::Basic, 16, 1);
-        let o = observations(&p);
+        let o = p.observations();
         let g = BasicGlobals {
             roughness_front: 0.3,
             roughness_back: 0.35,
@@ -387,7 +373,7 @@ mod tests {
     #[test]
     fn fit_recovers_the_albedos_and_globals_of_a_basic_leaf() {
         let p = testkit::problem(ModelKind::Basic, 20, 1);
-        let o = observations(&p);
+        let o = p.observations();
         let fit = fit_basic(
             &o,
             BasicGlobals::default(),

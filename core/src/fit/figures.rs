@@ -12,7 +12,7 @@ use super::albedo_init::{albedo_mapping, InitOptions, LayeredGlobals, LayeredSta
 use super::basic::{fit_basic, BasicFitOptions, BasicGlobals};
 use super::layered::{start, step, LayeredFitOptions, LayeredState};
 use super::loss::LossKind;
-use super::obs::{gather, GatherOptions, Observations};
+use super::obs::Observations;
 use super::{testkit, Silent};
 use crate::material::{Material, ModelKind};
 use crate::math::Sampler;
@@ -108,16 +108,7 @@ fn print(title: &str, runs: &[Run]) {
 /// basic model's start by albedo mapping.
 fn setup() -> (testkit::Problem, Observations, LayeredStart) {
     let p = testkit::problem(ModelKind::Layered, 32, 64);
-    let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
-    let obs = gather(
-        &p.bundle,
-        &p.truth.height_mm,
-        &p.truth.mask,
-        &all,
-        &GatherOptions::default(),
-        &Silent,
-    )
-    .unwrap();
+    let obs = p.observations();
     let basic = fit_basic(
         &obs,
         BasicGlobals::default(),

@@ -1036,7 +1036,6 @@ pub(crate) mod tests {
     use super::*;
     use crate::fit::albedo_init::{albedo_mapping, InitOptions};
     use crate::fit::basic::{fit_basic, BasicFitOptions, BasicGlobals};
-    use crate::fit::obs::{gather, GatherOptions};
     use crate::fit::{testkit, Silent};
     use std::time::Instant;
 
@@ -1048,16 +1047,7 @@ pub(crate) mod tests {
         samples: u64,
     ) -> (Observations, Vec<TexelParams>, LayeredGlobals) {
         let p = testkit::problem(ModelKind::Layered, res, 1);
-        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
-        let mut o = gather(
-            &p.bundle,
-            &p.truth.height_mm,
-            &p.truth.mask,
-            &all,
-            &GatherOptions::default(),
-            &Silent,
-        )
-        .unwrap();
+        let mut o = p.observations();
         let g = |n: &str| p.truth.globals[n];
         let globals = LayeredGlobals {
             roughness_front: g("roughness_front"),

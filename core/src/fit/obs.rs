@@ -408,25 +408,14 @@ pub fn gather(
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::fit::testkit;
-    use crate::fit::Silent;
 
     #[test]
     fn observations_of_a_basic_material_predict_its_photos() {
         // A flat-ish small leaf, rendered exactly (basic model): F · E at each observation
         // must match the photo sampled there, up to the footprint averaging of the pixels.
         let p = testkit::problem(crate::material::ModelKind::Basic, 24, 1);
-        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
-        let o = gather(
-            &p.bundle,
-            &p.truth.height_mm,
-            &p.truth.mask,
-            &all,
-            &GatherOptions::default(),
-            &Silent,
-        )
-        .unwrap();
+        let o = p.observations();
         assert!(o.len() > 100, "{} texels observed", o.len());
         let g = |n: &str| p.truth.globals[n];
         let model = crate::bsdf::basic::BasicModel::new(

@@ -4,8 +4,10 @@
 //! refinement), the basic model, and validation on held-out captures with the image-space
 //! renderer as the judge.
 
+use super::albedo_init::LayeredGlobals;
 use super::basic::{fit_basic, profile_loss, BasicFit, BasicFitOptions, BasicGlobals};
 use super::geometry::init::{initial_geometry, InitOptions, InitialGeometry};
+use super::layered::LayeredFit;
 use super::obs::{gather, GatherOptions, Observations};
 use super::refine::{refine_height, RefineOptions, RefineResult};
 use super::{check_cancel, FitError, Monitor};
@@ -46,6 +48,9 @@ pub struct GeometryResult {
     pub candidates: Vec<(f64, f64)>,
     /// The chosen anchor weight.
     pub anchor_weight: f64,
+    /// The training captures' observations on the refined shape (default gather): the
+    /// selection measured them, and the basic phase fits on them.
+    pub observations: Observations,
 }
 
 /// Settings of the geometry phase.
@@ -114,7 +119,7 @@ pub fn geometry_phase(
     } else {
         opts.anchor_weights.clone()
     };
-    let mut best: Option<(f64, RefineResult, f64)> = None;
+    let mut best: Option<(f64, RefineResult, f64, Observations)> = None;
     let mut candidates = Vec::new();
     for &anchor_weight in &weights {
         let refine = RefineOptions {
@@ -141,10 +146,10 @@ pub fn geometry_phase(
         let criterion = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
         candidates.push((anchor_weight, criterion));
         if best.as_ref().is_none_or(|b| criterion < b.0) {
-            best = Some((criterion, r, anchor_weight));
+            best = Some((criterion, r, anchor_weight, o));
         }
     }
-    let Some((_, r, anchor_weight)) = best else {
+    let Some((_, r, anchor_weight, observations)) = best else {
         return Err(FitError::Invalid("no refinement candidate".into()));
     };
     Ok(GeometryResult {
@@ -155,6 +160,7 @@ pub fn geometry_phase(
         losses: r.losses,
         candidates,
         anchor_weight,
+        observations,
     })
 }
 
@@ -265,7 +271,7 @@ pub fn basic_material(
 pub fn basic_fit_of(m: &Material, obs: &Observations) -> Result<BasicFit, FitError> {
     if m.model != ModelKind::Basic || (m.width, m.height) != (obs.width, obs.height) {
         return Err(FitError::Invalid(
-            "the basic checkpoint does not match the observations".into(),
+            "the basic material does not match the observations".into(),
         ));
     }
     let g = |n: &str| {
@@ -300,24 +306,66 @@ pub fn basic_fit_of(m: &Material, obs: &Observations) -> Result<BasicFit, FitErr
     })
 }
 
-/// The basic phase on a fixed shape: observations of the training captures, then the fit.
+/// A [`LayeredFit`] read back from a layered material at the observed texels (a layered
+/// start, or a solution to analyse).
+pub fn layered_fit_of(m: &Material, obs: &Observations) -> Result<LayeredFit, FitError> {
+    if m.model != ModelKind::Layered || (m.width, m.height) != (obs.width, obs.height) {
+        return Err(FitError::Invalid(
+            "the layered material does not match the observations".into(),
+        ));
+    }
+    // The globals are the same at every texel.
+    let p0 = m.layered_at(0, 0);
+    let globals = LayeredGlobals {
+        roughness_front: p0.roughness_front,
+        roughness_back: p0.roughness_back,
+        g_front: p0.g_front,
+        g_back: p0.g_back,
+        ior: p0.ior,
+    };
+    let texels = obs
+        .texels
+        .iter()
+        .map(|&t| {
+            let p = m.layered_at(t as usize % obs.width, t as usize / obs.width);
+            [
+                p.albedo_front,
+                p.albedo_back,
+                p.thickness_front,
+                p.thickness_back,
+            ]
+        })
+        .collect();
+    Ok(LayeredFit {
+        globals,
+        texels,
+        losses: Vec::new(),
+    })
+}
+
+/// The basic phase on a fixed shape: observations of the training captures (`obs`, when
+/// the caller has them for this shape — [`GeometryResult::observations`] — else gathered),
+/// then the fit.
 pub fn basic_phase(
     bundle: &Bundle,
     height_mm: &FloatImage,
     mask: &GrayImage,
+    obs: Option<Observations>,
     start: BasicGlobals,
     opts: &BasicFitOptions,
     monitor: &dyn Monitor,
 ) -> Result<(Material, BasicFit, Observations), FitError> {
-    let train = training_captures(bundle);
-    let obs = gather(
-        bundle,
-        height_mm,
-        mask,
-        &train,
-        &GatherOptions::default(),
-        monitor,
-    )?;
+    let obs = match obs {
+        Some(o) => o,
+        None => gather(
+            bundle,
+            height_mm,
+            mask,
+            &training_captures(bundle),
+            &GatherOptions::default(),
+            monitor,
+        )?,
+    };
     let fit = fit_basic(&obs, start, opts, monitor)?;
     let m = basic_material(bundle.manifest.object_plane, height_mm, mask, &obs, &fit);
     Ok((m, fit, obs))

@@ -592,17 +592,8 @@ mod tests {
     fn height_gradient_matches_differences_of_the_total_loss() {
         let p = testkit::problem(ModelKind::Basic, 16, 1);
         let b = &p.bundle;
-        let all: Vec<usize> = (0..b.manifest.captures.len()).collect();
         let (w, h) = (p.truth.width, p.truth.height);
-        let o = gather(
-            b,
-            &p.truth.height_mm,
-            &p.truth.mask,
-            &all,
-            &GatherOptions::default(),
-            &Silent,
-        )
-        .unwrap();
+        let o = p.observations();
         let lists: Vec<(u32, Vec<u32>)> = (0..o.len())
             .map(|k| (o.texels[k], o.of(k).iter().map(|x| x.capture).collect()))
             .collect();
@@ -672,21 +663,27 @@ mod tests {
         assert_eq!(checked, 8);
     }
 
-    #[test]
-    fn refinement_recovers_a_curl_from_a_flat_start() {
+    /// A 32² basic leaf refined from a flat start with the true globals and `opts`' other
+    /// settings: the problem, the flat start and the refined heights.
+    fn refine_from_flat(opts: RefineOptions) -> (testkit::Problem, FloatImage, RefineResult) {
         let p = testkit::problem(ModelKind::Basic, 32, 1);
         let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
         let flat = FloatImage::new(p.truth.width, p.truth.height);
-        let g = BasicGlobals {
-            roughness_front: 0.2,
-            roughness_back: 0.45,
-            ior: 1.45,
-        };
         let opts = RefineOptions {
-            globals: g,
-            ..Default::default()
+            globals: BasicGlobals {
+                roughness_front: 0.2,
+                roughness_back: 0.45,
+                ior: 1.45,
+            },
+            ..opts
         };
         let r = refine_height(&p.bundle, &all, &flat, &p.truth.mask, &opts, &Silent).unwrap();
+        (p, flat, r)
+    }
+
+    #[test]
+    fn refinement_recovers_a_curl_from_a_flat_start() {
+        let (p, flat, r) = refine_from_flat(RefineOptions::default());
         let plane = p.truth.object_plane;
         let before = metrics::hausdorff_mm(&flat, &p.truth.height_mm, &p.truth.mask, &plane);
         let after = metrics::hausdorff_mm(&r.height_mm, &p.truth.height_mm, &p.truth.mask, &plane);
@@ -697,19 +694,10 @@ mod tests {
 
     #[test]
     fn a_strong_anchor_holds_the_initial_shape() {
-        // The spring's gradient is the exact derivative of its term: with it dominating,
-        // a refinement from a flat start must stay near flat where one without it moves.
-        let p = testkit::problem(ModelKind::Basic, 32, 1);
-        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
-        let flat = FloatImage::new(p.truth.width, p.truth.height);
-        let g = BasicGlobals {
-            roughness_front: 0.2,
-            roughness_back: 0.45,
-            ior: 1.45,
-        };
+        // With the spring dominating, a refinement from a flat start must stay near flat
+        // where one without it moves.
         let moved = |anchor_weight: f64| {
-            let opts = RefineOptions {
-                globals: g,
+            let (p, flat, r) = refine_from_flat(RefineOptions {
                 anchor_weight,
                 stages: vec![Stage {
                     downsample: 2,
@@ -719,8 +707,7 @@ mod tests {
                     learning_rate_mm: 0.2,
                 }],
                 ..Default::default()
-            };
-            let r = refine_height(&p.bundle, &all, &flat, &p.truth.mask, &opts, &Silent).unwrap();
+            });
             metrics::height_rmse_mm(&r.height_mm, &flat, &p.truth.mask)
         };
         let (free, held) = (moved(0.0), moved(1e4));

@@ -2,6 +2,8 @@
 //! with the paper rig at a reduced camera resolution (what `lamina simulate` does, minus
 //! noise and files).
 
+use super::obs::{gather, GatherOptions, Observations};
+use super::Silent;
 use crate::bundle::{io, Bundle, CaptureSpec};
 use crate::layered::{Estimator, WalkConfig};
 use crate::material::{Material, ModelKind};
@@ -12,6 +14,22 @@ use std::sync::atomic::{AtomicBool, AtomicUsize};
 pub struct Problem {
     pub bundle: Bundle,
     pub truth: Material,
+}
+
+impl Problem {
+    /// Every capture's observations on the true shape (default gather).
+    pub fn observations(&self) -> Observations {
+        let all: Vec<usize> = (0..self.bundle.manifest.captures.len()).collect();
+        gather(
+            &self.bundle,
+            &self.truth.height_mm,
+            &self.truth.mask,
+            &all,
+            &GatherOptions::default(),
+            &Silent,
+        )
+        .unwrap()
+    }
 }
 
 /// `example:leaf` of `model` with `resolution` texels along y, seen by the paper rig's

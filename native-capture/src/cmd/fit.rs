@@ -278,10 +278,11 @@ pub fn run(args: Args) -> Result<()> {
     let start_all = Instant::now();
 
     // Phase 1: geometry.
-    let (height_mm, mask) = if ck.geometry_done {
+    // The refined shape's observations come with it; a resumed run gathers them again.
+    let (height_mm, mask, geometry_obs) = if ck.geometry_done {
         let h = imageio::decode_exr_gray(&std::fs::read(ck_dir.join("height.exr"))?)?;
         let m = imageio::decode_png_gray8(&std::fs::read(ck_dir.join("mask.png"))?)?;
-        (h, m)
+        (h, m, None)
     } else {
         let t0 = Instant::now();
         let mut gopts = GeometryOptions {
@@ -367,13 +368,13 @@ pub fn run(args: Args) -> Result<()> {
         ck.geometry_done = true;
         ck.coarse_globals = Some(g.globals);
         save_ck(&ck)?;
-        (g.height_mm, g.mask)
+        (g.height_mm, g.mask, Some(g.observations))
     };
 
     // Phase 2: the basic model.
     let basic_path = ck_dir.join("basic.laminamat");
     // The basic phase's observations are the layered phase's too (same shape, same
-    // captures); a resumed run gathers them again.
+    // captures); a run resumed after the basic phase gathers them again.
     let (basic, basic_obs): (Material, Option<Observations>) = if ck.basic_done {
         (io::read_material_path(&basic_path)?, None)
     } else {
@@ -384,9 +385,16 @@ pub fn run(args: Args) -> Result<()> {
             ..Default::default()
         };
         let start = ck.coarse_globals.unwrap_or_default();
-        let (m, fit, obs) =
-            pipeline::basic_phase(&bundle, &height_mm, &mask, start, &opts, &monitor)
-                .map_err(fit_err)?;
+        let (m, fit, obs) = pipeline::basic_phase(
+            &bundle,
+            &height_mm,
+            &mask,
+            geometry_obs,
+            start,
+            &opts,
+            &monitor,
+        )
+        .map_err(fit_err)?;
         monitor.clear();
         let secs = t0.elapsed().as_secs_f64();
         eprintln!(

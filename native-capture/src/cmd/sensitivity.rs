@@ -9,8 +9,6 @@
 use super::common::progress;
 use anyhow::{bail, Context, Result};
 use lamina_core::bundle::io::{self, native::write_file_atomic};
-use lamina_core::fit::albedo_init::LayeredGlobals;
-use lamina_core::fit::layered::LayeredFit;
 use lamina_core::fit::loss::LossKind;
 use lamina_core::fit::obs::{gather, GatherOptions};
 use lamina_core::fit::pipeline;
@@ -79,7 +77,7 @@ pub fn run(args: Args) -> Result<()> {
                 sensitivity_basic(&obs, &fit, loss)
             }
             ModelKind::Layered => {
-                let fit = layered_fit_of(&m, &obs)?;
+                let fit = pipeline::layered_fit_of(&m, &obs).map_err(|e| anyhow::anyhow!("{e}"))?;
                 let opts = SensitivityOptions {
                     samples: args.samples,
                     max_texels: args.max_texels,
@@ -143,42 +141,6 @@ pub fn run(args: Args) -> Result<()> {
         args.out.join("sensitivity.svg").display()
     );
     Ok(())
-}
-
-/// The layered parameters of a layered material at the observed texels.
-fn layered_fit_of(
-    m: &lamina_core::material::Material,
-    obs: &lamina_core::fit::obs::Observations,
-) -> Result<LayeredFit> {
-    if (m.width, m.height) != (obs.width, obs.height) {
-        bail!("material and observations differ in size");
-    }
-    let p0 = m.layered_at(0, 0);
-    let globals = LayeredGlobals {
-        roughness_front: p0.roughness_front,
-        roughness_back: p0.roughness_back,
-        g_front: p0.g_front,
-        g_back: p0.g_back,
-        ior: p0.ior,
-    };
-    let texels = obs
-        .texels
-        .iter()
-        .map(|&t| {
-            let p = m.layered_at(t as usize % m.width, t as usize / m.width);
-            [
-                p.albedo_front,
-                p.albedo_back,
-                p.thickness_front,
-                p.thickness_back,
-            ]
-        })
-        .collect();
-    Ok(LayeredFit {
-        globals,
-        texels,
-        losses: Vec::new(),
-    })
 }
 
 /// One panel per loss: each parameter's sensitivity per capture (log scale), the paper's

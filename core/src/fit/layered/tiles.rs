@@ -605,28 +605,11 @@ pub fn material_start(
             albedo_mapping(&bfit, init, monitor)
         }
         ModelKind::Layered => {
-            let lp0 = material.layered_at(0, 0);
-            let globals = LayeredGlobals {
-                roughness_front: lp0.roughness_front,
-                roughness_back: lp0.roughness_back,
-                g_front: lp0.g_front,
-                g_back: lp0.g_back,
-                ior: lp0.ior,
-            };
-            let texels = obs
-                .texels
-                .iter()
-                .map(|&t| {
-                    let lp = material.layered_at(t as usize % obs.width, t as usize / obs.width);
-                    [
-                        lp.albedo_front,
-                        lp.albedo_back,
-                        lp.thickness_front,
-                        lp.thickness_back,
-                    ]
-                })
-                .collect();
-            Ok(LayeredStart { globals, texels })
+            let f = pipeline::layered_fit_of(material, obs)?;
+            Ok(LayeredStart {
+                globals: f.globals,
+                texels: f.texels,
+            })
         }
     }
 }

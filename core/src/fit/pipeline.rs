@@ -6,7 +6,7 @@
 
 use super::albedo_init::LayeredGlobals;
 use super::basic::{fit_basic, profile_loss, BasicFit, BasicFitOptions, BasicGlobals};
-use super::geometry::init::{initial_geometry, InitOptions, InitialGeometry};
+use super::geometry::init::{edge_images, initial_geometry, InitOptions, InitialGeometry};
 use super::layered::LayeredFit;
 use super::obs::{gather, GatherOptions, Observations};
 use super::refine::{refine_height, RefineOptions, RefineResult};
@@ -89,9 +89,21 @@ pub fn geometry_phase(
     monitor: &dyn Monitor,
 ) -> Result<GeometryResult, FitError> {
     let (w, h) = texture_size(&bundle.manifest.object_plane, resolution);
-    let initial = initial_geometry(&bundle.manifest, &bundle.masks, w, h, &opts.init, monitor)?;
-    check_cancel(monitor)?;
     let train = training_captures(bundle);
+    // Held-out captures never inform the fit, not even the edges.
+    let edges = edge_images(&bundle.manifest, &bundle.images, |k| {
+        !bundle.manifest.captures[k].holdout
+    });
+    let initial = initial_geometry(
+        &bundle.manifest,
+        &bundle.masks,
+        &edges,
+        w,
+        h,
+        &opts.init,
+        monitor,
+    )?;
+    check_cancel(monitor)?;
     if train.is_empty() {
         return Err(FitError::Invalid(
             "every capture is held out: nothing to fit".into(),

@@ -13,6 +13,27 @@
 //! the image (an object cut by the image border has no edge there); its edge point is the
 //! ½-crossing of `m` along the gradient through the pixel centre.
 //!
+//! # Sub-pixel edges from the photos
+//! A point-sampled mask places a near-axis-aligned straight edge only to ±½ px: its
+//! staircase steps are longer than the blur, so the located edge sits still for many rows
+//! and then jumps (on the paper rig, ±¼ mm of height, correlated along the whole edge —
+//! a straight petiole comes out level). The photos are not point-sampled: a pixel on the
+//! outline integrates object and background, so its value is
+//! `I = c·I_in + (1 − c)·I_out` with `c` the covered fraction of the pixel. Where an
+//! *edge image* of the camera is given (the caller passes the sum of the camera's
+//! training photos' luminance, [`edge_images`]), every pixel on the mask's outline (set
+//! with an unset 4-neighbour, or the reverse) takes `c` from it: `I_in` and `I_out` are
+//! the medians of the edge image over the pixels within `coverage_radius_px` that are
+//! surely object (set, with all 8 neighbours set: wholly covered) or surely background.
+//! The mask decided which side of ½ the pixel's centre is on, so `c` is clamped to
+//! `[½, 1]` for a set pixel and `[0, ½]` for an unset one: the photo moves the edge within
+//! its pixel, never by a pixel. Where the two levels are too close to tell apart (less
+//! than [`MIN_CONTRAST`] of the larger), or either is missing, the pixel keeps its mask
+//! value. `m` is then the blur of this coverage map; for a straight edge the blurred
+//! exact coverage crosses ½ on the true edge. Texture near the outline biases `c` (the
+//! reference pixels are 1–3 px inside); summing the luminance over all lights averages
+//! out shading and noise.
+//!
 //! # Epipolar search and consensus
 //! The ray of an edge point of reference view A is parametrised by world height `z`
 //! (`bundle.md`: the object near `z = 0`, front toward `+z`) over `[z_min_mm, z_max_mm]`.
@@ -80,6 +101,9 @@ pub struct InitOptions {
     pub edge_weight: f64,
     /// Fewest 3-D edge points (after outlier removal) accepted.
     pub min_edge_points: usize,
+    /// Window radius (px) of the object and background levels used to read an outline
+    /// pixel's coverage from the camera's edge image (module doc); 0 ignores the images.
+    pub coverage_radius_px: usize,
 }
 
 impl Default for InitOptions {
@@ -95,6 +119,7 @@ impl Default for InitOptions {
             outlier_mm: 1.0,
             edge_weight: 1.0,
             min_edge_points: 20,
+            coverage_radius_px: 3,
         }
     }
 }
@@ -128,11 +153,13 @@ pub struct InitialGeometry {
 
 /// The initial height map and consensus mask of a `width × height` texture over
 /// `manifest.object_plane`, from the cameras' masks (by camera id; every front camera
-/// needs one, back cameras' masks are used for the consensus mask where present). See the
-/// module doc.
+/// needs one, back cameras' masks are used for the consensus mask where present) and,
+/// where given, their edge images (by camera id, each its mask's size; [`edge_images`]).
+/// See the module doc.
 pub fn initial_geometry(
     manifest: &Manifest,
     masks: &BTreeMap<String, GrayImage>,
+    edge_images: &BTreeMap<String, FloatImage>,
     width: usize,
     height: usize,
     opts: &InitOptions,
@@ -165,12 +192,25 @@ pub fn initial_geometry(
                 spec.id, mask.width, mask.height, cam.width, cam.height
             )));
         }
-        views.push((cam, mask));
+        let image = match edge_images.get(&spec.id) {
+            Some(img)
+                if (img.width, img.height) != (mask.width, mask.height)
+                    || img.data.len() != img.width * img.height =>
+            {
+                return Err(FitError::Bundle(format!(
+                    "edge image of camera `{}` is {}×{}, its mask {}×{}",
+                    spec.id, img.width, img.height, mask.width, mask.height
+                )))
+            }
+            Some(img) if opts.coverage_radius_px > 0 => Some(img),
+            _ => None,
+        };
+        views.push((cam, mask, image));
     }
     let fronts: Vec<View> = views
         .iter()
-        .filter(|(c, _)| c.side == Side::Front)
-        .map(|(c, m)| View::new(c, m, opts.blur_sigma_px))
+        .filter(|(c, _, _)| c.side == Side::Front)
+        .map(|(c, m, img)| View::new(c, m, *img, opts))
         .collect();
     if fronts.len() < 2 {
         return Err(FitError::Bundle(format!(
@@ -224,7 +264,7 @@ pub fn initial_geometry(
     check_cancel(monitor)?;
     monitor.progress(phase, total - 1, total, None);
 
-    let cams: Vec<(&Camera, &GrayImage)> = views.iter().map(|(c, m)| (c, *m)).collect();
+    let cams: Vec<(&Camera, &GrayImage)> = views.iter().map(|(c, m, _)| (c, *m)).collect();
     stats.mask_cameras = cams.len();
     let mask = consensus_mask(manifest, &height_mm, &cams);
     monitor.progress(phase, total, total, None);
@@ -282,19 +322,23 @@ struct View<'a> {
 }
 
 impl<'a> View<'a> {
-    fn new(cam: &'a Camera, mask: &'a GrayImage, sigma_px: f64) -> Self {
+    fn new(
+        cam: &'a Camera,
+        mask: &'a GrayImage,
+        edge_image: Option<&FloatImage>,
+        opts: &InitOptions,
+    ) -> Self {
         let (w, h) = (mask.width, mask.height);
-        let src: Vec<f32> = mask
-            .data
-            .iter()
-            .map(|&v| if v >= 128 { 1.0 } else { 0.0 })
-            .collect();
+        let src = match edge_image {
+            Some(img) => coverage(mask, img, opts.coverage_radius_px),
+            None => binary(mask),
+        };
         View {
             cam,
             mask,
             w,
             h,
-            soft: gaussian_blur(&src, w, h, sigma_px),
+            soft: gaussian_blur(&src, w, h, opts.blur_sigma_px),
         }
     }
 
@@ -383,6 +427,102 @@ impl<'a> View<'a> {
         }
         best.map(|t| p0 + n * t)
     }
+}
+
+/// Smallest contrast `|I_in − I_out| / max(|I_in|, |I_out|)` at which an outline pixel's
+/// coverage is read from the edge image.
+pub const MIN_CONTRAST: f64 = 0.2;
+
+/// The mask as 0/1.
+fn binary(mask: &GrayImage) -> Vec<f32> {
+    mask.data
+        .iter()
+        .map(|&v| if v >= 128 { 1.0 } else { 0.0 })
+        .collect()
+}
+
+/// The mask as coverage in `[0, 1]`, its outline pixels' coverage read from `image`
+/// (module doc).
+fn coverage(mask: &GrayImage, image: &FloatImage, radius: usize) -> Vec<f32> {
+    let (w, h) = (mask.width, mask.height);
+    let set = |i: usize, j: usize| mask.data[j * w + i] >= 128;
+    // The pixel and all its 8-neighbours inside the image are on one side.
+    let settled = |i: usize, j: usize| {
+        let s = set(i, j);
+        (j.saturating_sub(1)..=(j + 1).min(h - 1))
+            .all(|y| (i.saturating_sub(1)..=(i + 1).min(w - 1)).all(|x| set(x, y) == s))
+    };
+    let mut out = binary(mask);
+    crate::par::for_each_row(&mut out, w, |j, row| {
+        let (mut inside, mut outside) = (Vec::new(), Vec::new());
+        for (i, o) in row.iter_mut().enumerate() {
+            let s = set(i, j);
+            let outline = (i > 0 && set(i - 1, j) != s)
+                || (i + 1 < w && set(i + 1, j) != s)
+                || (j > 0 && set(i, j - 1) != s)
+                || (j + 1 < h && set(i, j + 1) != s);
+            let value = f64::from(image.data[j * w + i]);
+            if !outline || !value.is_finite() {
+                continue;
+            }
+            inside.clear();
+            outside.clear();
+            for y in j.saturating_sub(radius)..=(j + radius).min(h - 1) {
+                for x in i.saturating_sub(radius)..=(i + radius).min(w - 1) {
+                    let v = f64::from(image.data[y * w + x]);
+                    if v.is_finite() && settled(x, y) {
+                        if set(x, y) {
+                            inside.push(v);
+                        } else {
+                            outside.push(v);
+                        }
+                    }
+                }
+            }
+            if inside.is_empty() || outside.is_empty() {
+                continue;
+            }
+            let (lin, lout) = (median(&mut inside), median(&mut outside));
+            let contrast = (lin - lout).abs();
+            if !(contrast > 0.0 && contrast >= MIN_CONTRAST * lin.abs().max(lout.abs())) {
+                continue;
+            }
+            let c = (value - lout) / (lin - lout);
+            *o = if s {
+                c.clamp(0.5, 1.0)
+            } else {
+                c.clamp(0.0, 0.5)
+            } as f32;
+        }
+    });
+    out
+}
+
+/// Each camera's edge image (module doc): the luminance (mean of R, G, B) summed over the
+/// captures that `use_capture` accepts (by index into `manifest.captures`, `images` in
+/// the same order), by camera id. A capture whose image differs in size from the
+/// camera's first is skipped (bundle validation reports it).
+pub fn edge_images(
+    manifest: &Manifest,
+    images: &[crate::image::RgbImage],
+    use_capture: impl Fn(usize) -> bool,
+) -> BTreeMap<String, FloatImage> {
+    let mut out: BTreeMap<String, FloatImage> = BTreeMap::new();
+    for (k, (cap, img)) in manifest.captures.iter().zip(images).enumerate() {
+        if !use_capture(k) || img.data.len() != img.width * img.height {
+            continue;
+        }
+        let sum = out
+            .entry(cap.camera.clone())
+            .or_insert_with(|| FloatImage::new(img.width, img.height));
+        if (sum.width, sum.height) != (img.width, img.height) {
+            continue;
+        }
+        for (s, p) in sum.data.iter_mut().zip(&img.data) {
+            *s += (p[0] + p[1] + p[2]) / 3.0;
+        }
+    }
+    out
 }
 
 /// Root of `f` in `[a, b]` where `f(a) = fa` and `f(b)` differ in sign (60 halvings or
@@ -760,11 +900,13 @@ mod tests {
     use std::time::Instant;
 
     /// The example leaf at `res` texels, the paper rig at `cam_w × cam_h`: the initial
-    /// geometry against the truth.
+    /// geometry against the truth, from the masks alone or (`coverage`) with edge images
+    /// of 4 × 4 samples per pixel.
     fn run(
         res: usize,
         cam_w: u32,
         cam_h: u32,
+        coverage: bool,
     ) -> (crate::material::Material, Heightfield, InitialGeometry) {
         let m = examples::make("example:leaf", ModelKind::Basic, res, 1).unwrap();
         let hf = Heightfield::from_material(&m).unwrap();
@@ -772,10 +914,16 @@ mod tests {
         rig.object_plane = m.object_plane;
         let t0 = Instant::now();
         let masks = scene::render_masks(&rig, &hf);
+        let edges = if coverage {
+            scene::render_coverage(&rig, &hf, 4)
+        } else {
+            BTreeMap::new()
+        };
         let t1 = Instant::now();
         let g = initial_geometry(
             &rig,
             &masks,
+            &edges,
             m.width,
             m.height,
             &InitOptions::default(),
@@ -793,10 +941,9 @@ mod tests {
         (m, hf, g)
     }
 
-    #[test]
-    fn leaf_edges_heights_and_consensus_mask() {
-        let (m, hf, g) = run(64, 306, 256);
-        // Edge points lie on the true surface.
+    /// Height errors (mm) of the edge points against the true surface: (count, mean, rms,
+    /// 95th percentile of |error|).
+    fn edge_errors(hf: &Heightfield, g: &InitialGeometry) -> (usize, f64, f64, f64) {
         let errs: Vec<f64> = g
             .edge_points_mm
             .iter()
@@ -806,23 +953,37 @@ mod tests {
         let rms = (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt();
         let mean = errs.iter().sum::<f64>() / n;
         let mut abs: Vec<f64> = errs.iter().map(|e| e.abs()).collect();
-        let p95 = {
-            abs.sort_by(f64::total_cmp);
-            abs[(0.95 * n) as usize]
-        };
-        let max = abs.last().copied().unwrap_or(0.0);
+        abs.sort_by(f64::total_cmp);
+        let p95 = abs[((0.95 * n) as usize).min(abs.len() - 1)];
         let (lo, hi) = hf.height_range().unwrap();
         eprintln!(
-            "{} edge points: height error mean {mean:.3} rms {rms:.3} p95 {p95:.3} max {max:.3} mm (true heights {lo:.2}..{hi:.2} mm)",
+            "{} edge points: height error mean {mean:.3} rms {rms:.3} p95 {p95:.3} mm (true heights {lo:.2}..{hi:.2} mm)",
             errs.len()
         );
-        assert!(errs.len() > 500, "{}", errs.len());
+        (errs.len(), mean, rms, p95)
+    }
+
+    #[test]
+    fn leaf_edges_heights_and_consensus_mask() {
+        let (m, hf, g) = run(64, 306, 256, false);
+        // Edge points lie on the true surface.
+        let (count, mean, rms, p95) = edge_errors(&hf, &g);
+        assert!(count > 500, "{count}");
         // A binary mask locates a near-axis-aligned edge only to ±½ px (its staircase is
         // longer than the blur), about 0.3 px rms, and a pixel here is ~0.5 mm on the
         // object with ~1.2 px of edge motion per mm of height: ~0.4 mm rms is expected.
         assert!(
             rms < 0.5 && p95 < 1.0 && mean.abs() < 0.1,
             "rms {rms} p95 {p95} mean {mean}"
+        );
+        // The photos' coverage of the outline pixels places the edges within their
+        // pixels (module doc).
+        let (_, hf_c, g_c) = run(64, 306, 256, true);
+        let (count_c, mean_c, rms_c, p95_c) = edge_errors(&hf_c, &g_c);
+        assert!(count_c > 500, "{count_c}");
+        assert!(
+            rms_c < 0.6 * rms && p95_c < 0.6 * p95 && mean_c.abs() < 0.1,
+            "rms {rms_c} p95 {p95_c} mean {mean_c} (mask only: {rms} {p95})"
         );
 
         // The smooth initial map vs the truth, and vs the flat guess.
@@ -852,6 +1013,68 @@ mod tests {
         let iou = metrics::iou(&g.mask, &m.mask);
         eprintln!("consensus mask IoU {iou:.4}");
         assert!(iou >= 0.98, "{iou}");
+    }
+
+    /// A straight edge at a slope of 1/40 px per row, point-sampled into a mask (its
+    /// staircase steps are 40 rows long) and area-sampled into an image (object 2.0 over
+    /// background 0.1, with ±2 % of deterministic pattern noise): the blurred mask's
+    /// ½-crossing misses the edge by up to ½ px, the coverage map's by a small fraction.
+    #[test]
+    fn coverage_places_a_straight_edge_within_its_pixel() {
+        let (w, h) = (40usize, 120usize);
+        let edge_x = |y: f64| 17.3 + y / 40.0;
+        let (lin, lout) = (2.0, 0.1);
+        let mut mask = GrayImage::new(w, h);
+        let mut image = FloatImage::new(w, h);
+        let n = 32;
+        for j in 0..h {
+            for i in 0..w {
+                // Object left of the edge.
+                let set = (i as f64) < edge_x(j as f64);
+                mask.set(i, j, if set { 255 } else { 0 });
+                let mut c = 0.0;
+                for b in 0..n {
+                    for a in 0..n {
+                        let x = i as f64 - 0.5 + (a as f64 + 0.5) / n as f64;
+                        let y = j as f64 - 0.5 + (b as f64 + 0.5) / n as f64;
+                        c += f64::from(u8::from(x < edge_x(y)));
+                    }
+                }
+                c /= (n * n) as f64;
+                let noise = 1.0 + 0.02 * ((i * 7 + j * 13) % 5) as f64 / 2.0 - 0.02;
+                image.set(i, j, ((c * lin + (1.0 - c) * lout) * noise) as f32);
+            }
+        }
+        // Worst distance of the ½-crossing along each row from the true edge, for rows
+        // away from the ends.
+        let worst = |map: &[f32]| {
+            let soft = gaussian_blur(map, w, h, 1.0);
+            let mut worst = 0.0f64;
+            for j in 5..h - 5 {
+                let row = &soft[j * w..(j + 1) * w];
+                let i = (0..w - 1)
+                    .find(|&i| row[i] >= 0.5 && row[i + 1] < 0.5)
+                    .unwrap();
+                let (a, b) = (f64::from(row[i]), f64::from(row[i + 1]));
+                let x = i as f64 + (a - 0.5) / (a - b);
+                // The image's columns hold pixel centres at integers; the edge is where
+                // the object ends.
+                worst = worst.max((x - edge_x(j as f64)).abs());
+            }
+            worst
+        };
+        let from_mask = worst(&binary(&mask));
+        let from_image = worst(&coverage(&mask, &image, 3));
+        eprintln!("½-crossing off the edge by up to {from_mask:.3} px (mask), {from_image:.3} px (coverage)");
+        assert!(from_mask > 0.4, "{from_mask}");
+        assert!(from_image < 0.1, "{from_image}");
+        // Without contrast the mask stands.
+        let flat = FloatImage {
+            width: w,
+            height: h,
+            data: vec![1.0; w * h],
+        };
+        assert_eq!(coverage(&mask, &flat, 3), binary(&mask));
     }
 
     /// Masked texels with an unmasked (or missing) 4-neighbour.
@@ -898,6 +1121,7 @@ mod tests {
         let g = initial_geometry(
             &rig,
             &masks,
+            &BTreeMap::new(),
             m.width,
             m.height,
             &InitOptions::default(),
@@ -915,7 +1139,7 @@ mod tests {
     #[test]
     fn small_leaf_in_small_cameras() {
         // 32² texels, cameras a quarter of the paper's size: still a usable start.
-        let (m, hf, g) = run(32, 153, 128);
+        let (m, hf, g) = run(32, 153, 128, false);
         let rms = (g
             .edge_points_mm
             .iter()
@@ -941,7 +1165,7 @@ mod tests {
         let masks = scene::render_masks(&rig, &hf);
         let o = InitOptions::default();
         let go = |rig: &Manifest, masks: &BTreeMap<String, GrayImage>, o: &InitOptions| {
-            initial_geometry(rig, masks, m.width, m.height, o, &Silent)
+            initial_geometry(rig, masks, &BTreeMap::new(), m.width, m.height, o, &Silent)
                 .map(|_| ())
                 .unwrap_err()
                 .to_string()
@@ -993,7 +1217,7 @@ mod tests {
             },
         );
         assert!(e.contains("z_min_mm"), "{e}");
-        let e = initial_geometry(&rig, &masks, 0, 10, &o, &Silent)
+        let e = initial_geometry(&rig, &masks, &BTreeMap::new(), 0, 10, &o, &Silent)
             .unwrap_err()
             .to_string();
         assert!(e.contains("empty"), "{e}");
@@ -1001,6 +1225,7 @@ mod tests {
         let e = initial_geometry(
             &rig,
             &masks,
+            &BTreeMap::new(),
             m.width,
             m.height,
             &o,

@@ -7,4 +7,4 @@ pub mod init;
 #[cfg(test)]
 pub(crate) mod scene;
 
-pub use init::{initial_geometry, InitOptions, InitStats, InitialGeometry};
+pub use init::{edge_images, initial_geometry, InitOptions, InitStats, InitialGeometry};

@@ -9,7 +9,7 @@ use super::basic::{fit_basic, profile_loss, BasicFit, BasicFitOptions, BasicGlob
 use super::geometry::init::{edge_images, initial_geometry, InitOptions, InitialGeometry};
 use super::layered::LayeredFit;
 use super::obs::{gather, GatherOptions, Observations};
-use super::refine::{refine_height, RefineOptions, RefineResult};
+use super::refine::{refine_height, RefineOptions, RefineResult, Stage};
 use super::{check_cancel, FitError, Monitor};
 use crate::bundle::{Bundle, ObjectPlane};
 use crate::image::{FloatImage, GrayImage, RgbImage};
@@ -51,6 +51,20 @@ pub struct GeometryResult {
     /// The training captures' observations on the refined shape (default gather): the
     /// selection measured them, and the basic phase fits on them.
     pub observations: Observations,
+    /// The detail stage's outcome, where one ran ([`GeometryOptions::detail`]).
+    pub detail: Option<DetailOutcome>,
+}
+
+/// What the geometry phase's detail stage did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DetailOutcome {
+    /// Full-resolution profile loss before and after the stage.
+    pub profile_loss_before: f64,
+    pub profile_loss_after: f64,
+    /// Whether its shape was kept (its loss was lower).
+    pub kept: bool,
+    /// Its steps (appended to [`GeometryResult::losses`] when kept).
+    pub iterations: usize,
 }
 
 /// Settings of the geometry phase.
@@ -67,6 +81,13 @@ pub struct GeometryOptions {
     /// need it to keep modes the photos hardly see from drifting. Empty: the refinement's
     /// own weight only.
     pub anchor_weights: Vec<f64>,
+    /// A last refinement stage at full resolution with little smoothing, run from the
+    /// chosen shape (its spring now to that shape, at the chosen weight) and kept only
+    /// where it lowers the full-resolution profile loss. A textured object's fine relief
+    /// (sunken veins, a groove a few texels wide) sets its highlights and needs it; on a
+    /// plain sheet the photos cannot steer texel-sized detail, the stage only adds noise
+    /// and is dropped. `None`: no detail stage.
+    pub detail: Option<Stage>,
 }
 
 impl Default for GeometryOptions {
@@ -76,6 +97,13 @@ impl Default for GeometryOptions {
             refine: RefineOptions::default(),
             coarse_basic_iterations: 15,
             anchor_weights: vec![0.0, 3e-3],
+            detail: Some(Stage {
+                downsample: 1,
+                blur_px: 0.0,
+                smoothing_mm: 0.2,
+                iterations: 90,
+                learning_rate_mm: 0.05,
+            }),
         }
     }
 }
@@ -161,18 +189,52 @@ pub fn geometry_phase(
             best = Some((criterion, r, anchor_weight, o));
         }
     }
-    let Some((_, r, anchor_weight, observations)) = best else {
+    let Some((criterion, r, anchor_weight, observations)) = best else {
         return Err(FitError::Invalid("no refinement candidate".into()));
     };
+    let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
+    let mut detail = None;
+    if let Some(stage) = opts.detail.clone().filter(|s| s.iterations > 0) {
+        let iterations = stage.iterations;
+        let refine = RefineOptions {
+            stages: vec![stage],
+            globals: coarse.globals,
+            anchor_weight,
+            ..opts.refine.clone()
+        };
+        let d = refine_height(bundle, &train, &height_mm, &initial.mask, &refine, monitor)?;
+        let o = gather(
+            bundle,
+            &d.height_mm,
+            &initial.mask,
+            &train,
+            &GatherOptions::default(),
+            monitor,
+        )?;
+        let after = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
+        let kept = after < criterion;
+        if kept {
+            height_mm = d.height_mm;
+            losses.extend(d.losses);
+            observations = o;
+        }
+        detail = Some(DetailOutcome {
+            profile_loss_before: criterion,
+            profile_loss_after: after,
+            kept,
+            iterations,
+        });
+    }
     Ok(GeometryResult {
         mask: initial.mask.clone(),
         initial,
-        height_mm: r.height_mm,
+        height_mm,
         globals: coarse.globals,
-        losses: r.losses,
+        losses,
         candidates,
         anchor_weight,
         observations,
+        detail,
     })
 }
 

@@ -45,8 +45,9 @@ pub struct Args {
     /// Texels along y of the fitted textures.
     #[arg(long, default_value_t = 256)]
     pub resolution: usize,
-    /// Iterations per phase, e.g. `geometry=150,basic=40,layered=200` (any subset);
-    /// `geometry` scales the refinement's stages.
+    /// Iterations per phase, e.g. `geometry=240,basic=40,layered=200` (any subset);
+    /// `geometry` is the refinement's steps (its stages, run per candidate shape, and the
+    /// detail stage), all scaled in proportion to the defaults.
     #[arg(long, value_delimiter = ',')]
     pub iterations: Vec<String>,
     /// Photometric loss of the material phases.
@@ -100,7 +101,7 @@ struct Iterations {
 
 fn parse_iterations(list: &[String]) -> Result<Iterations> {
     let mut it = Iterations {
-        geometry: 150,
+        geometry: 240,
         basic: 40,
         layered: 200,
     };
@@ -289,11 +290,17 @@ pub fn run(args: Args) -> Result<()> {
             coarse_basic_iterations: 15,
             ..Default::default()
         };
-        // `geometry` is the refinement's total steps, spread over its stages as the
-        // defaults are.
-        let default_steps: usize = gopts.refine.stages.iter().map(|s| s.iterations).sum();
+        // `geometry` is the refinement's total steps (detail stage included), spread
+        // over its stages as the defaults are.
+        let default_steps: usize = gopts
+            .refine
+            .stages
+            .iter()
+            .chain(&gopts.detail)
+            .map(|s| s.iterations)
+            .sum();
         let scale = it.geometry as f64 / default_steps.max(1) as f64;
-        for s in &mut gopts.refine.stages {
+        for s in gopts.refine.stages.iter_mut().chain(&mut gopts.detail) {
             s.iterations = ((s.iterations as f64) * scale).round() as usize;
         }
         let g = pipeline::geometry_phase(&bundle, args.resolution, &gopts, &monitor)
@@ -326,6 +333,12 @@ pub fn run(args: Args) -> Result<()> {
             "coarse_globals": g.globals,
             "anchor_weight": g.anchor_weight,
             "anchor_candidates": g.candidates.iter().map(|(w, l)| json!({"anchor_weight": w, "profile_loss": l})).collect::<Vec<_>>(),
+            "detail_stage": g.detail.map(|d| json!({
+                "iterations": d.iterations,
+                "profile_loss_before": d.profile_loss_before,
+                "profile_loss_after": d.profile_loss_after,
+                "kept": d.kept,
+            })),
         });
         if let Some(t) = &truth {
             if (t.width, t.height) == (g.height_mm.width, g.height_mm.height) {

@@ -194,7 +194,7 @@ pub fn geometry_phase(
     };
     let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
     let mut detail = None;
-    if let Some(stage) = opts.detail.clone().filter(|s| s.iterations > 0) {
+    if let Some(stage) = opts.detail.filter(|s| s.iterations > 0) {
         let iterations = stage.iterations;
         let refine = RefineOptions {
             stages: vec![stage],

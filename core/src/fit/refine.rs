@@ -209,6 +209,7 @@ pub fn resample_mask(src: &GrayImage, w: usize, h: usize) -> GrayImage {
 }
 
 /// What a texel's loss needs of one capture that sees it.
+#[derive(Clone, Copy)]
 struct View<'a> {
     camera: &'a Camera,
     light: &'a LightSpec,
@@ -291,7 +292,7 @@ fn loss_and_gradient<'v>(
     (w, h): (usize, usize),
     plane: &ObjectPlane,
     lists: &[(u32, Vec<u32>)],
-    views_of: &(dyn Fn(u32) -> View<'v> + Sync),
+    views_of: &(dyn Fn(u32) -> Option<View<'v>> + Sync),
     model: &BasicModel<f64>,
     loss: LossKind,
     scale: f64,
@@ -303,7 +304,7 @@ fn loss_and_gradient<'v>(
         let (t, caps) = &lists[k];
         let t = *t as usize;
         let (i, j) = (t % w, t / w);
-        let views: Vec<View> = caps.iter().map(|&c| views_of(c)).collect();
+        let views: Vec<View> = caps.iter().filter_map(|&c| views_of(c)).collect();
         let base = observe_texel(&views, plane, (w, h), (i, j), |a, b| heights[b * w + a]);
         let weights: Vec<[f64; 3]> = base
             .iter()
@@ -318,7 +319,7 @@ fn loss_and_gradient<'v>(
             .collect();
         // Drop observations lost at the base point (they carry no weight).
         let keep: Vec<usize> = (0..base.len()).filter(|&q| base[q].is_some()).collect();
-        let views: Vec<View> = keep.iter().map(|&q| views_of(caps[q])).collect();
+        let views: Vec<View> = keep.iter().map(|&q| views[q]).collect();
         let weights: Vec<[f64; 3]> = keep.iter().map(|&q| weights[q]).collect();
         let base: Vec<Option<ObsF64>> = keep.iter().map(|&q| base[q]).collect();
         let Some(l0) = texel_loss(model, &base, &weights) else {
@@ -453,20 +454,19 @@ pub fn refine_height(
             masks: bundle.masks.clone(),
             raw: Vec::new(),
         };
-        let views_of = |c: u32| -> View<'_> {
-            let cap = &m.captures[c as usize];
-            // Captures were validated when gathered: their camera and light exist.
+        // The gather validated the captures (their camera and light exist); one that
+        // did not resolve would be left out, never read through another camera.
+        let views_of = |c: u32| -> Option<View<'_>> {
+            let cap = m.captures.get(c as usize)?;
             let camera = cameras
                 .iter()
                 .find(|(id, _)| *id == cap.camera)
-                .map(|(_, cam)| cam)
-                .unwrap_or(&cameras[0].1);
-            let light = m.light(&cap.light).unwrap_or(&m.lights[0]);
-            View {
+                .map(|(_, cam)| cam)?;
+            Some(View {
                 camera,
-                light,
-                image: &staged.images[c as usize],
-            }
+                light: m.light(&cap.light)?,
+                image: staged.images.get(c as usize)?,
+            })
         };
         // Large steps: unknowns are the dilated mask's texels.
         let active = dilate(&smask);
@@ -605,11 +605,11 @@ mod tests {
             .collect();
         let views_of = |c: u32| {
             let cap = &b.manifest.captures[c as usize];
-            View {
+            Some(View {
                 camera: &cams.iter().find(|(id, _)| *id == cap.camera).unwrap().1,
                 light: b.manifest.light(&cap.light).unwrap(),
                 image: &b.images[c as usize],
-            }
+            })
         };
         let model = BasicModel::new(0.3, 0.4, 1.5).unwrap();
         // Off the optimum: heights offset by a smooth bump.

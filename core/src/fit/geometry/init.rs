@@ -1077,6 +1077,39 @@ mod tests {
         assert_eq!(coverage(&mask, &flat, 3), binary(&mask));
     }
 
+    /// A camera's edge image sums the luminance of the captures accepted (held-out ones
+    /// are left out by the caller's filter), per camera.
+    #[test]
+    fn edge_images_sum_the_accepted_captures_per_camera() {
+        let mut rig = scene::paper_rig(8, 6);
+        let light = rig.lights[0].id.clone();
+        let light2 = rig.lights[1].id.clone();
+        let cap = |camera: &str, light: &str| crate::bundle::CaptureSpec {
+            camera: camera.into(),
+            light: light.into(),
+            image: format!("{camera}_{light}.exr"),
+            holdout: false,
+            extra: Default::default(),
+        };
+        rig.captures = vec![
+            cap("front0", &light),
+            cap("front0", &light2),
+            cap("front1", &light),
+        ];
+        let img = |v: f32| crate::image::RgbImage {
+            width: 8,
+            height: 6,
+            data: vec![[v, 2.0 * v, 3.0 * v]; 48],
+        };
+        let images = [img(1.0), img(10.0), img(100.0)];
+        let all = edge_images(&rig, &images, |_| true);
+        assert_eq!(all.len(), 2);
+        assert_eq!(all["front0"].data[0], 2.0 + 20.0);
+        assert_eq!(all["front1"].data[0], 200.0);
+        let some = edge_images(&rig, &images, |k| k != 1);
+        assert_eq!(some["front0"].data[0], 2.0);
+    }
+
     /// Masked texels with an unmasked (or missing) 4-neighbour.
     fn rim_mask(mask: &GrayImage) -> GrayImage {
         let (w, h) = (mask.width, mask.height);
@@ -1221,6 +1254,15 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("empty"), "{e}");
+        let mut edges = BTreeMap::new();
+        edges.insert("front0".to_string(), FloatImage::new(10, 10));
+        let e = initial_geometry(&rig, &masks, &edges, m.width, m.height, &o, &Silent)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("edge image of camera `front0` is 10×10") && e.contains("153×128"),
+            "{e}"
+        );
         let stop = std::sync::atomic::AtomicBool::new(true);
         let e = initial_geometry(
             &rig,

@@ -110,7 +110,7 @@ impl Default for LayeredFitOptions {
             obs_per_texel: 8,
             lr_albedo: 0.05,
             lr_thickness: 0.05,
-            lr_globals: 0.02,
+            lr_globals: 0.06,
             lr_final: 0.1,
             loss: LossKind::VarianceWeighted,
             tv_weight: 0.0,

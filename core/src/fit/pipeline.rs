@@ -161,7 +161,17 @@ pub fn geometry_phase(
     };
     let mut best: Option<(f64, RefineResult, f64, Observations)> = None;
     let mut candidates = Vec::new();
-    for &anchor_weight in &weights {
+    // One "geometry" bar over every candidate's refinement and the detail stage.
+    let per_candidate: usize = opts.refine.stages.iter().map(|s| s.iterations).sum();
+    let detail_steps = opts.detail.map_or(0, |s| s.iterations);
+    let steps_total = (weights.len() * per_candidate + detail_steps) as u64;
+    let stepped = |n: usize| Stepped {
+        inner: monitor,
+        phase: "geometry",
+        offset: n as u64,
+        total: steps_total,
+    };
+    for (n, &anchor_weight) in weights.iter().enumerate() {
         let refine = RefineOptions {
             globals: coarse.globals,
             anchor_weight,
@@ -173,7 +183,7 @@ pub fn geometry_phase(
             &initial.height_mm,
             &initial.mask,
             &refine,
-            monitor,
+            &stepped(n * per_candidate),
         )?;
         let o = gather(
             bundle,
@@ -202,7 +212,14 @@ pub fn geometry_phase(
             anchor_weight,
             ..opts.refine.clone()
         };
-        let d = refine_height(bundle, &train, &height_mm, &initial.mask, &refine, monitor)?;
+        let d = refine_height(
+            bundle,
+            &train,
+            &height_mm,
+            &initial.mask,
+            &refine,
+            &stepped(weights.len() * per_candidate),
+        )?;
         let o = gather(
             bundle,
             &d.height_mm,
@@ -236,6 +253,29 @@ pub fn geometry_phase(
         observations,
         detail,
     })
+}
+
+/// Forwards `phase`'s progress as step `offset + done` of `total` (one bar over several
+/// runs of a step-counted routine); other phases pass through.
+struct Stepped<'a> {
+    inner: &'a dyn Monitor,
+    phase: &'a str,
+    offset: u64,
+    total: u64,
+}
+
+impl Monitor for Stepped<'_> {
+    fn progress(&self, phase: &str, done: u64, total: u64, loss: Option<f64>) {
+        if phase == self.phase {
+            self.inner
+                .progress(phase, self.offset + done, self.total, loss);
+        } else {
+            self.inner.progress(phase, done, total, loss);
+        }
+    }
+    fn cancelled(&self) -> bool {
+        self.inner.cancelled()
+    }
 }
 
 /// For every texel of a `w × h` grid, the source (`k` of a `(texel, k)` pair) whose texel is
@@ -527,4 +567,49 @@ pub fn holdout_errors(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Mutex;
+
+    struct Record(Mutex<Vec<(String, u64, u64)>>);
+
+    impl Monitor for Record {
+        fn progress(&self, phase: &str, done: u64, total: u64, _: Option<f64>) {
+            if let Ok(mut v) = self.0.lock() {
+                v.push((phase.to_string(), done, total));
+            }
+        }
+        fn cancelled(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn stepped_progress_runs_one_bar_over_several_runs() {
+        let rec = Record(Mutex::new(Vec::new()));
+        let at = |offset| Stepped {
+            inner: &rec,
+            phase: "geometry",
+            offset,
+            total: 25,
+        };
+        at(0).progress("geometry", 10, 10, Some(1.0));
+        at(10).progress("geometry", 3, 10, None);
+        at(10).progress("gather", 2, 7, None);
+        at(20).progress("geometry", 5, 5, None);
+        let v = rec.0.lock().unwrap().clone();
+        let want = [
+            ("geometry", 10, 25),
+            ("geometry", 13, 25),
+            ("gather", 2, 7),
+            ("geometry", 25, 25),
+        ];
+        assert_eq!(v.len(), want.len());
+        for (got, want) in v.iter().zip(want) {
+            assert_eq!((got.0.as_str(), got.1, got.2), want);
+        }
+    }
 }

@@ -61,10 +61,9 @@ pub struct DetailOutcome {
     /// Full-resolution profile loss before and after the stage.
     pub profile_loss_before: f64,
     pub profile_loss_after: f64,
-    /// Whether its shape was kept (its loss was lower).
+    /// Whether its shape was kept (its loss was lower; its steps' losses are then
+    /// appended to [`GeometryResult::losses`]).
     pub kept: bool,
-    /// Its steps (appended to [`GeometryResult::losses`] when kept).
-    pub iterations: usize,
 }
 
 /// Settings of the geometry phase.
@@ -118,10 +117,13 @@ pub fn geometry_phase(
 ) -> Result<GeometryResult, FitError> {
     let (w, h) = texture_size(&bundle.manifest.object_plane, resolution);
     let train = training_captures(bundle);
+    if train.is_empty() {
+        return Err(FitError::Invalid(
+            "every capture is held out: nothing to fit".into(),
+        ));
+    }
     // Held-out captures never inform the fit, not even the edges.
-    let edges = edge_images(&bundle.manifest, &bundle.images, |k| {
-        !bundle.manifest.captures[k].holdout
-    });
+    let edges = edge_images(&bundle.manifest, &bundle.images, &train);
     let initial = initial_geometry(
         &bundle.manifest,
         &bundle.masks,
@@ -132,11 +134,6 @@ pub fn geometry_phase(
         monitor,
     )?;
     check_cancel(monitor)?;
-    if train.is_empty() {
-        return Err(FitError::Invalid(
-            "every capture is held out: nothing to fit".into(),
-        ));
-    }
     let obs = gather(
         bundle,
         &initial.height_mm,
@@ -165,26 +162,19 @@ pub fn geometry_phase(
     let per_candidate: usize = opts.refine.stages.iter().map(|s| s.iterations).sum();
     let detail_steps = opts.detail.map_or(0, |s| s.iterations);
     let steps_total = (weights.len() * per_candidate + detail_steps) as u64;
-    let stepped = |n: usize| Stepped {
-        inner: monitor,
-        phase: "geometry",
-        offset: n as u64,
-        total: steps_total,
-    };
-    for (n, &anchor_weight) in weights.iter().enumerate() {
-        let refine = RefineOptions {
-            globals: coarse.globals,
-            anchor_weight,
-            ..opts.refine.clone()
+    // Refines from `start` (its progress from step `offset` of the bar) and scores the
+    // result: the training observations on it and their full-resolution profile loss.
+    let refine_and_score = |start: &FloatImage,
+                            refine: RefineOptions,
+                            offset: usize|
+     -> Result<(RefineResult, Observations, f64), FitError> {
+        let stepped = Stepped {
+            inner: monitor,
+            phase: "geometry",
+            offset: offset as u64,
+            total: steps_total,
         };
-        let r = refine_height(
-            bundle,
-            &train,
-            &initial.height_mm,
-            &initial.mask,
-            &refine,
-            &stepped(n * per_candidate),
-        )?;
+        let r = refine_height(bundle, &train, start, &initial.mask, &refine, &stepped)?;
         let o = gather(
             bundle,
             &r.height_mm,
@@ -194,6 +184,15 @@ pub fn geometry_phase(
             monitor,
         )?;
         let criterion = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
+        Ok((r, o, criterion))
+    };
+    for (n, &anchor_weight) in weights.iter().enumerate() {
+        let refine = RefineOptions {
+            globals: coarse.globals,
+            anchor_weight,
+            ..opts.refine.clone()
+        };
+        let (r, o, criterion) = refine_and_score(&initial.height_mm, refine, n * per_candidate)?;
         candidates.push((anchor_weight, criterion));
         if best.as_ref().is_none_or(|b| criterion < b.0) {
             best = Some((criterion, r, anchor_weight, o));
@@ -205,30 +204,13 @@ pub fn geometry_phase(
     let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
     let mut detail = None;
     if let Some(stage) = opts.detail.filter(|s| s.iterations > 0) {
-        let iterations = stage.iterations;
         let refine = RefineOptions {
             stages: vec![stage],
             globals: coarse.globals,
             anchor_weight,
             ..opts.refine.clone()
         };
-        let d = refine_height(
-            bundle,
-            &train,
-            &height_mm,
-            &initial.mask,
-            &refine,
-            &stepped(weights.len() * per_candidate),
-        )?;
-        let o = gather(
-            bundle,
-            &d.height_mm,
-            &initial.mask,
-            &train,
-            &GatherOptions::default(),
-            monitor,
-        )?;
-        let after = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
+        let (d, o, after) = refine_and_score(&height_mm, refine, weights.len() * per_candidate)?;
         let kept = after < criterion;
         if kept {
             height_mm = d.height_mm;
@@ -239,7 +221,6 @@ pub fn geometry_phase(
             profile_loss_before: criterion,
             profile_loss_after: after,
             kept,
-            iterations,
         });
     }
     Ok(GeometryResult {

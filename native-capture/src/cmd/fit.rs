@@ -334,7 +334,7 @@ pub fn run(args: Args) -> Result<()> {
             "anchor_weight": g.anchor_weight,
             "anchor_candidates": g.candidates.iter().map(|(w, l)| json!({"anchor_weight": w, "profile_loss": l})).collect::<Vec<_>>(),
             "detail_stage": g.detail.map(|d| json!({
-                "iterations": d.iterations,
+                "iterations": gopts.detail.map_or(0, |s| s.iterations),
                 "profile_loss_before": d.profile_loss_before,
                 "profile_loss_after": d.profile_loss_after,
                 "kept": d.kept,

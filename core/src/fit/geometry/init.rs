@@ -498,18 +498,21 @@ fn coverage(mask: &GrayImage, image: &FloatImage, radius: usize) -> Vec<f32> {
     out
 }
 
-/// Each camera's edge image (module doc): the luminance (mean of R, G, B) summed over the
-/// captures that `use_capture` accepts (by index into `manifest.captures`, `images` in
-/// the same order), by camera id. A capture whose image differs in size from the
-/// camera's first is skipped (bundle validation reports it).
+/// Each camera's edge image (module doc): the luminance (mean of R, G, B) summed over
+/// `captures` (indices into `manifest.captures`, `images` in the same order; the fit
+/// passes its training captures), by camera id. A capture whose image differs in size from
+/// the camera's first is skipped (bundle validation reports it).
 pub fn edge_images(
     manifest: &Manifest,
     images: &[crate::image::RgbImage],
-    use_capture: impl Fn(usize) -> bool,
+    captures: &[usize],
 ) -> BTreeMap<String, FloatImage> {
     let mut out: BTreeMap<String, FloatImage> = BTreeMap::new();
-    for (k, (cap, img)) in manifest.captures.iter().zip(images).enumerate() {
-        if !use_capture(k) || img.data.len() != img.width * img.height {
+    for &k in captures {
+        let (Some(cap), Some(img)) = (manifest.captures.get(k), images.get(k)) else {
+            continue;
+        };
+        if img.data.len() != img.width * img.height {
             continue;
         }
         let sum = out
@@ -1077,10 +1080,10 @@ mod tests {
         assert_eq!(coverage(&mask, &flat, 3), binary(&mask));
     }
 
-    /// A camera's edge image sums the luminance of the captures accepted (held-out ones
-    /// are left out by the caller's filter), per camera.
+    /// A camera's edge image sums the luminance of the captures given (the caller leaves
+    /// out the held-out ones), per camera.
     #[test]
-    fn edge_images_sum_the_accepted_captures_per_camera() {
+    fn edge_images_sum_the_given_captures_per_camera() {
         let mut rig = scene::paper_rig(8, 6);
         let light = rig.lights[0].id.clone();
         let light2 = rig.lights[1].id.clone();
@@ -1102,11 +1105,11 @@ mod tests {
             data: vec![[v, 2.0 * v, 3.0 * v]; 48],
         };
         let images = [img(1.0), img(10.0), img(100.0)];
-        let all = edge_images(&rig, &images, |_| true);
+        let all = edge_images(&rig, &images, &[0, 1, 2]);
         assert_eq!(all.len(), 2);
         assert_eq!(all["front0"].data[0], 2.0 + 20.0);
         assert_eq!(all["front1"].data[0], 200.0);
-        let some = edge_images(&rig, &images, |k| k != 1);
+        let some = edge_images(&rig, &images, &[0, 2]);
         assert_eq!(some["front0"].data[0], 2.0);
     }
 

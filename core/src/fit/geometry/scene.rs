@@ -16,24 +16,49 @@ pub(crate) fn paper_rig(width: u32, height: u32) -> Manifest {
     rig::with_resolution(&m, width, height).unwrap()
 }
 
-/// Each camera's mask of the surface, by camera id.
-pub(crate) fn render_masks(manifest: &Manifest, hf: &Heightfield) -> BTreeMap<String, GrayImage> {
+/// `f(camera, pixel position)` at every pixel of each camera (pixel centres at integer
+/// coordinates), row-major, by camera id with the image's size.
+fn per_pixel<T: Clone + Default + Send>(
+    manifest: &Manifest,
+    f: impl Fn(&Camera, DVec2) -> T + Sync,
+) -> BTreeMap<String, (usize, usize, Vec<T>)> {
     let mut out = BTreeMap::new();
     for spec in &manifest.cameras {
         let cam = Camera::from_spec(spec).unwrap();
         let (w, h) = (cam.width as usize, cam.height as usize);
-        let mut mask = GrayImage::new(w, h);
-        crate::par::for_each_row(&mut mask.data, w, |j, row| {
+        let mut data = vec![T::default(); w * h];
+        crate::par::for_each_row(&mut data, w, |j, row| {
             for (i, o) in row.iter_mut().enumerate() {
-                let hit = cam
-                    .ray(DVec2::new(i as f64, j as f64))
-                    .and_then(|r| hf.first_hit(&r, f64::INFINITY));
-                *o = if hit.is_some() { 255 } else { 0 };
+                *o = f(&cam, DVec2::new(i as f64, j as f64));
             }
         });
-        out.insert(spec.id.clone(), mask);
+        out.insert(spec.id.clone(), (w, h, data));
     }
     out
+}
+
+/// Whether the ray through `p` hits the surface.
+fn hits(cam: &Camera, hf: &Heightfield, p: DVec2) -> bool {
+    cam.ray(p)
+        .and_then(|r| hf.first_hit(&r, f64::INFINITY))
+        .is_some()
+}
+
+/// Each camera's mask of the surface, by camera id.
+pub(crate) fn render_masks(manifest: &Manifest, hf: &Heightfield) -> BTreeMap<String, GrayImage> {
+    per_pixel(manifest, |cam, p| if hits(cam, hf, p) { 255u8 } else { 0 })
+        .into_iter()
+        .map(|(id, (width, height, data))| {
+            (
+                id,
+                GrayImage {
+                    width,
+                    height,
+                    data,
+                },
+            )
+        })
+        .collect()
 }
 
 /// Each camera's coverage image, by camera id: the fraction of `n × n` stratified points
@@ -44,28 +69,26 @@ pub(crate) fn render_coverage(
     hf: &Heightfield,
     n: usize,
 ) -> BTreeMap<String, FloatImage> {
-    let mut out = BTreeMap::new();
-    for spec in &manifest.cameras {
-        let cam = Camera::from_spec(spec).unwrap();
-        let (w, h) = (cam.width as usize, cam.height as usize);
-        let mut img = FloatImage::new(w, h);
-        crate::par::for_each_row(&mut img.data, w, |j, row| {
-            for (i, o) in row.iter_mut().enumerate() {
-                let mut hits = 0usize;
-                for b in 0..n {
-                    for a in 0..n {
-                        let p = DVec2::new(
-                            i as f64 - 0.5 + (a as f64 + 0.5) / n as f64,
-                            j as f64 - 0.5 + (b as f64 + 0.5) / n as f64,
-                        );
-                        let hit = cam.ray(p).and_then(|r| hf.first_hit(&r, f64::INFINITY));
-                        hits += usize::from(hit.is_some());
-                    }
-                }
-                *o = hits as f32 / (n * n) as f32;
+    let offset = |k: usize| -0.5 + (k as f64 + 0.5) / n as f64;
+    per_pixel(manifest, |cam, p| {
+        let mut count = 0usize;
+        for b in 0..n {
+            for a in 0..n {
+                count += usize::from(hits(cam, hf, p + DVec2::new(offset(a), offset(b))));
             }
-        });
-        out.insert(spec.id.clone(), img);
-    }
-    out
+        }
+        count as f32 / (n * n) as f32
+    })
+    .into_iter()
+    .map(|(id, (width, height, data))| {
+        (
+            id,
+            FloatImage {
+                width,
+                height,
+                data,
+            },
+        )
+    })
+    .collect()
 }

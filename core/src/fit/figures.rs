@@ -1,8 +1,8 @@
 //! The paper's fitting studies as benchmarks (ignored tests; their printed tables are in
 //! `BENCHMARKS.md`): Fig. 13, the layered fit from the basic model's start (albedo
-//! mapping) against a random start, and Fig. 8 (b–c), the layered fit under the three
-//! losses from one start; and, as their reference, the fit started at the truth itself
-//! (how far the noise and the model's approximations move it). Each runs the real phase-3 code on a small `example:leaf`
+//! mapping) against a random start and, as the reference, against the fit started at the
+//! truth itself (how far the noise and the model's approximations move it); and Fig. 8
+//! (b–c), the layered fit under the three losses from one start. Each runs the real phase-3 code on a small `example:leaf`
 //! layered problem (the paper rig at 204×170 pixels, all lights) on its true shape, and
 //! reports, against iterations, the data loss and the textures' relative RMSE against the
 //! ground truth.
@@ -121,6 +121,16 @@ fn setup() -> (testkit::Problem, Observations, LayeredStart) {
     (p, obs, init)
 }
 
+/// The studies' settings: 400 steps with every observation per step, under `loss`.
+fn study_options(loss: LossKind) -> LayeredFitOptions {
+    LayeredFitOptions {
+        iterations: 400,
+        obs_per_texel: 0,
+        loss,
+        ..Default::default()
+    }
+}
+
 #[test]
 #[ignore = "benchmark: run with --ignored --nocapture"]
 fn fig13_basic_start_against_random_start() {
@@ -153,14 +163,19 @@ fn fig13_basic_start_against_random_start() {
         globals: random_globals,
         texels,
     };
-    let opts = LayeredFitOptions {
-        iterations: 400,
-        obs_per_texel: 0,
-        ..Default::default()
+    // The reference: where the fit drifts to from the truth is the floor this problem
+    // sets (photo noise, the estimator's noise, the texel-centre approximation of the
+    // observations); the basic-model start is judged against it.
+    let truth = super::pipeline::layered_fit_of(&p.truth, &obs).unwrap();
+    let truth_start = LayeredStart {
+        globals: truth.globals,
+        texels: truth.texels,
     };
+    let opts = study_options(LayeredFitOptions::default().loss);
     let runs = [
         run("basic-model start", &obs, &basic_start, &opts, &p.truth, 25),
         run("random start", &obs, &random_start, &opts, &p.truth, 25),
+        run("truth start", &obs, &truth_start, &opts, &p.truth, 25),
     ];
     print(
         "Fig. 13: layered fit of example:leaf (32 texels along y, 44 captures, 64 spp photos)",
@@ -171,6 +186,10 @@ fn fig13_basic_start_against_random_start() {
         last(&runs[0]) < last(&runs[1]),
         "the basic-model start ends with the lower albedo error"
     );
+    assert!(
+        last(&runs[2]) < last(&runs[0]),
+        "started at the truth, the albedos end closer to it"
+    );
 }
 
 #[test]
@@ -179,51 +198,10 @@ fn fig8_the_three_losses_from_one_start() {
     let (p, obs, init) = setup();
     let runs: Vec<Run> = LossKind::ALL
         .iter()
-        .map(|&loss| {
-            let opts = LayeredFitOptions {
-                iterations: 400,
-                obs_per_texel: 0,
-                loss,
-                ..Default::default()
-            };
-            run(loss.name(), &obs, &init, &opts, &p.truth, 25)
-        })
+        .map(|&loss| run(loss.name(), &obs, &init, &study_options(loss), &p.truth, 25))
         .collect();
     print(
         "Fig. 8 (b-c): layered fit of example:leaf from the basic-model start under each loss",
         &runs,
-    );
-}
-
-/// The reference for Fig. 13: the same fit started at the true textures and globals. Where
-/// it drifts to is the floor this problem sets (photo noise, the estimator's noise, the
-/// texel-centre approximation of the observations); the basic-model start is judged
-/// against it.
-#[test]
-#[ignore = "benchmark: run with --ignored --nocapture"]
-fn fig13_reference_the_fit_started_at_the_truth() {
-    let (p, obs, basic_start) = setup();
-    let truth = super::pipeline::layered_fit_of(&p.truth, &obs).unwrap();
-    let truth_start = LayeredStart {
-        globals: truth.globals,
-        texels: truth.texels,
-    };
-    let opts = LayeredFitOptions {
-        iterations: 400,
-        obs_per_texel: 0,
-        ..Default::default()
-    };
-    let runs = [
-        run("truth start", &obs, &truth_start, &opts, &p.truth, 25),
-        run("basic-model start", &obs, &basic_start, &opts, &p.truth, 25),
-    ];
-    print(
-        "Fig. 13 reference: the layered fit from the truth and from the basic model's start",
-        &runs,
-    );
-    let last = |r: &Run| r.rows.last().map(|x| x.2).unwrap_or(f64::NAN);
-    assert!(
-        last(&runs[0]) < last(&runs[1]),
-        "started at the truth, the albedos end closer to it"
     );
 }

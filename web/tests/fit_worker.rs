@@ -50,11 +50,7 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
         .iter()
         .map(|w| serde_json::from_str(&ok(w.info())).unwrap())
         .collect();
-    let total: usize = infos
-        .iter()
-        .map(|i| i["texels"].as_u64().unwrap() as usize)
-        .sum();
-    let width = infos[0]["width"].as_u64().unwrap() as usize;
+    let (total, width) = fitdata::texels_and_width(&infos);
     let radiances: Vec<f32> = workers.iter().flat_map(|w| w.radiances()).collect();
     let mut coord = ok(FitCoordinator::new(
         &tiles,

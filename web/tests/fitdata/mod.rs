@@ -111,6 +111,15 @@ pub fn steps(sessions: &mut [Session], coord: &mut Coordinator, steps: usize) {
     }
 }
 
+/// The texels of all tiles and the texture's width, from the tiles' `info()`.
+pub fn texels_and_width(infos: &[serde_json::Value]) -> (usize, usize) {
+    let total = infos
+        .iter()
+        .map(|i| i["texels"].as_u64().unwrap() as usize)
+        .sum();
+    (total, infos[0]["width"].as_u64().unwrap() as usize)
+}
+
 /// Starts a fit over `tiles` tiles and runs `n` steps of `options`.
 pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize) -> Run {
     let rects: Vec<serde_json::Value> =
@@ -123,11 +132,7 @@ pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize
         .iter()
         .map(|s| serde_json::from_str(&s.info().unwrap()).unwrap())
         .collect();
-    let total: usize = infos
-        .iter()
-        .map(|i| i["texels"].as_u64().unwrap() as usize)
-        .sum();
-    let width = infos[0]["width"].as_u64().unwrap() as usize;
+    let (total, width) = texels_and_width(&infos);
     let radiances: Vec<f32> = sessions.iter().flat_map(|s| s.radiances()).collect();
     let mut coord = Coordinator::new(
         &serde_json::to_string(&rects).unwrap(),

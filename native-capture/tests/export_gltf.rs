@@ -8,14 +8,10 @@ use lamina_core::bundle::io;
 use lamina_core::examples;
 use lamina_core::export::gltf::read_glb;
 use lamina_core::material::ModelKind;
-use std::process::{Command, Output};
 
-fn lamina(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lamina"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+
+use common::{fails_with_one_line, ok};
 
 #[test]
 fn export_writes_a_glb_of_the_material() {
@@ -27,7 +23,7 @@ fn export_writes_a_glb_of_the_material() {
         let out = dir.path().join(format!("{name}.glb"));
         let mat_s = mat.to_string_lossy().into_owned();
         let out_s = out.to_string_lossy().into_owned();
-        let run = lamina(&[
+        ok(&[
             "export",
             &mat_s,
             "--gltf",
@@ -39,11 +35,6 @@ fn export_writes_a_glb_of_the_material() {
             "--table-samples",
             "256",
         ]);
-        assert!(
-            run.status.success(),
-            "{name}: {}",
-            String::from_utf8_lossy(&run.stderr)
-        );
         let (doc, bin) = read_glb(&std::fs::read(&out).unwrap()).unwrap();
         assert_eq!(
             doc["buffers"][0]["byteLength"].as_u64().unwrap() as usize,
@@ -103,15 +94,8 @@ fn bad_arguments_give_one_error_line() {
             "/no/such/folder",
         ),
     ] {
-        let run = lamina(&args);
-        assert!(!run.status.success(), "{args:?} succeeded");
-        let err = String::from_utf8_lossy(&run.stderr);
-        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
-        assert_eq!(lines.len(), 1, "{args:?}: {err}");
-        assert!(
-            lines[0].starts_with("lamina: error:") && lines[0].contains(expect),
-            "{err}"
-        );
+        let line = fails_with_one_line(&args, expect);
+        assert!(line.starts_with("lamina: error:"), "{line}");
     }
     assert!(!dir.path().join("x.glb").exists());
 }

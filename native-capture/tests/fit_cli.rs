@@ -5,47 +5,16 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use lamina_core::bundle::io;
-use std::process::{Command, Output};
 
-fn lamina(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lamina"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
 
-fn ok(args: &[&str]) -> String {
-    let out = lamina(args);
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "lamina {args:?}: {err}");
-    err
-}
+use common::{fails_with_one_line, ok, simulate_small_leaf};
 
 #[test]
 fn fit_a_small_basic_bundle_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    ok(&[
-        "simulate",
-        "--material",
-        "example:leaf",
-        "--model",
-        "basic",
-        "--rig",
-        "paper",
-        "--resolution",
-        "204x170",
-        "--texture-resolution",
-        "24",
-        "--spp",
-        "4",
-        "--holdout",
-        "f3,b1",
-        "--out",
-        &d("leaf.lamina"),
-        "--truth",
-        &d("truth.laminamat"),
-    ]);
+    simulate_small_leaf(dir.path(), "4", "f3,b1");
     let fit_args = [
         "fit",
         &d("leaf.lamina"),
@@ -93,7 +62,7 @@ fn fit_a_small_basic_bundle_and_resume() {
         );
     }
     // A rerun resumes: both phases come from the checkpoint, the result is the same.
-    let err = ok(&fit_args);
+    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
     assert!(err.contains("resuming"), "{err}");
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.textures, m.textures);
@@ -115,19 +84,16 @@ fn fit_refuses_bad_input_with_one_line() {
         .join("o.laminamat")
         .to_string_lossy()
         .into_owned();
-    let out = lamina(&["fit", &missing, "--out", &out_path]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains("none.lamina"), "{err}");
-    let out = lamina(&[
-        "fit",
-        &missing,
-        "--out",
-        &out_path,
-        "--iterations",
-        "shape=3",
-    ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("phases are"), "{err}");
+    fails_with_one_line(&["fit", &missing, "--out", &out_path], "none.lamina");
+    fails_with_one_line(
+        &[
+            "fit",
+            &missing,
+            "--out",
+            &out_path,
+            "--iterations",
+            "shape=3",
+        ],
+        "phases are",
+    );
 }

@@ -4,57 +4,22 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Output};
+mod common;
 
-fn lamina(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lamina"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+use common::{fails_with_one_line, ok, simulate_small_leaf};
 
 #[test]
 fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    let sim = lamina(&[
-        "simulate",
-        "--material",
-        "example:leaf",
-        "--model",
-        "basic",
-        "--rig",
-        "paper",
-        "--resolution",
-        "204x170",
-        "--texture-resolution",
-        "24",
-        "--spp",
-        "1",
-        "--holdout",
-        "f3",
-        "--out",
-        &d("leaf.lamina"),
-        "--truth",
-        &d("truth.laminamat"),
-    ]);
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
-    );
-    let out = lamina(&[
+    simulate_small_leaf(dir.path(), "1", "f3");
+    let out = ok(&[
         "sensitivity",
         &d("leaf.lamina"),
         &d("truth.laminamat"),
         "--out",
         &d("sens"),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let table = String::from_utf8_lossy(&out.stdout);
     for loss in ["l2", "tone_mapped", "variance_weighted"] {
         assert!(table.contains(&format!("loss {loss}")), "{table}");
@@ -98,15 +63,14 @@ fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
     );
 
     // Bad input: one line naming the problem.
-    let bad = lamina(&[
-        "sensitivity",
-        &d("leaf.lamina"),
-        &d("missing.laminamat"),
-        "--out",
-        &d("x"),
-    ]);
-    assert!(!bad.status.success());
-    let err = String::from_utf8_lossy(&bad.stderr);
-    assert_eq!(err.trim().lines().count(), 1, "{err}");
-    assert!(err.contains("missing.laminamat"), "{err}");
+    fails_with_one_line(
+        &[
+            "sensitivity",
+            &d("leaf.lamina"),
+            &d("missing.laminamat"),
+            "--out",
+            &d("x"),
+        ],
+        "missing.laminamat",
+    );
 }

@@ -2,10 +2,12 @@
 //!
 //! For fixed globals (`roughness_front`, `roughness_back`, `ior`) the basic model is
 //! *linear* in its three albedo textures, and each observation involves exactly one of
-//! them: front reflection (`wi.z > 0`, `wo.z > 0`) predicts
-//! `E · (f_spec + w(μi) · diffuse_front / π)`, back reflection the same with the back
-//! side's lobe and `diffuse_back`, transmission `E · w(μi) · transmission / π`
-//! (`model.md`). So, per texel and channel, each albedo is a one-dimensional weighted least
+//! them: front reflection (`wi.z > 0`, `wo.z > 0`) predicts, per quarter of the texel
+//! (`obs`, "Four frames per texel"), `E · (f_spec + w(μi) · diffuse_front / π)`, back
+//! reflection the same with the back side's lobe and `diffuse_back`, transmission
+//! `E · w(μi) · transmission / π` (`model.md`); the observation's prediction, the mean
+//! over its quarters, is `b + a · albedo` per channel. So, per texel and channel, each
+//! albedo is a one-dimensional weighted least
 //! squares problem with a closed-form solution, clamped to `[0, 1]` (exact for a
 //! box-constrained 1-D quadratic). The globals are then fitted on the *profile* loss —
 //! textures eliminated — by Adam in log space; by the envelope theorem the profile loss's
@@ -15,11 +17,11 @@
 
 use super::adam::Adam;
 use super::loss::{median_radiance, LossKind};
-use super::obs::{Obs, Observations};
+use super::obs::{Obs, Observations, FRAME_WEIGHT};
 use super::{check_cancel, FitError, Monitor};
 use crate::bsdf::basic::BasicModel;
 use crate::bundle::Side;
-use crate::math::{Dual, Real};
+use crate::math::{Dual, Real, V3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -77,37 +79,58 @@ pub struct BasicFit {
 
 /// Which albedo an observation involves: 0 diffuse_front, 1 diffuse_back, 2 transmission.
 pub fn lobe_of(o: &Obs) -> usize {
-    match (o.wi[2] > 0.0, o.wo[2] > 0.0) {
-        (true, true) => 0,
-        (false, false) => 1,
-        _ => 2,
-    }
+    o.lobe()
 }
 
-/// `(b, a)` of an observation: the prediction is `E · (b + a · albedo)`.
-fn coefficients<T: Real>(model: &BasicModel<T>, o: &Obs) -> (T, T) {
-    let (wi, wo) = (o.wi(), o.wo());
+/// Per channel `(b, a)` of an observation: the prediction is `b + a · albedo`, the mean
+/// over the texel's quarters of `E · (f_spec + w(μi) · albedo / π)` (no `f_spec` for
+/// transmission).
+pub(crate) fn coefficients<T: Real>(model: &BasicModel<T>, o: &Obs) -> ([T; 3], [T; 3]) {
+    let (mut b, mut a) = ([T::cst(0.0); 3], [T::cst(0.0); 3]);
+    for f in &o.frames {
+        let (fb, fa) = frame_coefficients(model, f.wi(), f.wo(), f.irradiance.map(f64::from));
+        for c in 0..3 {
+            b[c] += fb[c];
+            a[c] += fa[c];
+        }
+    }
+    (b, a)
+}
+
+/// One quarter's share of [`coefficients`]: `FRAME_WEIGHT · E · (f_spec, w(μi) / π)`
+/// (no `f_spec` for transmission), per channel.
+pub(crate) fn frame_coefficients<T: Real>(
+    model: &BasicModel<T>,
+    wi: V3<f64>,
+    wo: V3<f64>,
+    irradiance: [f64; 3],
+) -> ([T; 3], [T; 3]) {
+    if irradiance.iter().all(|&e| e <= 0.0) {
+        return ([T::cst(0.0); 3], [T::cst(0.0); 3]); // a shadowed quarter
+    }
     let side = if wi.z > 0.0 { Side::Front } else { Side::Back };
-    let w = model.residual_weight(side, wi.z.abs());
-    let spec = if lobe_of(o) == 2 {
+    let wa = model.residual_weight(side, wi.z.abs()) * (FRAME_WEIGHT / PI);
+    let wb = if (wi.z > 0.0) != (wo.z > 0.0) {
         T::cst(0.0)
     } else {
-        model.eval_specular(wi, wo)
+        model.eval_specular(wi, wo) * FRAME_WEIGHT
     };
-    (spec, w * (1.0 / PI))
+    (irradiance.map(|e| wb * e), irradiance.map(|e| wa * e))
 }
 
 /// Per texel: the closed-form albedos for `weights` (per observation and channel).
-fn solve(obs: &[Obs], coef: &[(f64, f64)], weights: &[[f64; 3]]) -> ([[f64; 3]; 3], [bool; 3]) {
+fn solve(
+    obs: &[Obs],
+    coef: &[([f64; 3], [f64; 3])],
+    weights: &[[f64; 3]],
+) -> ([[f64; 3]; 3], [bool; 3]) {
     let mut num = [[0.0; 3]; 3];
     let mut den = [[0.0; 3]; 3];
-    for ((o, &(b, a)), w) in obs.iter().zip(coef).zip(weights) {
+    for ((o, (b, a)), w) in obs.iter().zip(coef).zip(weights) {
         let l = lobe_of(o);
         for c in 0..3 {
-            let e = f64::from(o.irradiance[c]);
-            let (ae, be) = (a * e, b * e);
-            num[l][c] += w[c] * ae * (f64::from(o.radiance[c]) - be);
-            den[l][c] += w[c] * ae * ae;
+            num[l][c] += w[c] * a[c] * (f64::from(o.radiance[c]) - b[c]);
+            den[l][c] += w[c] * a[c] * a[c];
         }
     }
     let mut x = [[0.0; 3]; 3];
@@ -138,13 +161,13 @@ fn texel_step(
     loss: LossKind,
     scale: f64,
 ) -> TexelOut {
-    let coef: Vec<(f64, f64)> = obs.iter().map(|o| coefficients(model_f, o)).collect();
+    let coef: Vec<([f64; 3], [f64; 3])> = obs.iter().map(|o| coefficients(model_f, o)).collect();
     let predict = |x: [[f64; 3]; 3]| -> Vec<[f64; 3]> {
         obs.iter()
             .zip(&coef)
-            .map(|(o, &(b, a))| {
+            .map(|(o, (b, a))| {
                 let l = lobe_of(o);
-                [0, 1, 2].map(|c| f64::from(o.irradiance[c]) * (b + a * x[l][c]))
+                [0, 1, 2].map(|c| b[c] + a[c] * x[l][c])
             })
             .collect()
     };
@@ -164,9 +187,8 @@ fn texel_step(
         let (b, a) = coefficients(model, o);
         let l = lobe_of(o);
         for c in 0..3 {
-            let e = f64::from(o.irradiance[c]);
             let obs_c = f64::from(o.radiance[c]);
-            let r = (b + a * x[l][c]) * e - obs_c;
+            let r = b[c] + a[c] * x[l][c] - obs_c;
             out.loss += wt[c] * r.v * r.v;
             out.norm += wt[c] * obs_c * obs_c;
             for (g, d) in out.grad.iter_mut().zip(r.d) {
@@ -326,8 +348,7 @@ mod tests {
                 for ob in o.of(k) {
                     let (b, a) = coefficients(&m, ob);
                     for c in 0..3 {
-                        let e = f64::from(ob.irradiance[c]);
-                        let r = (b + a * t.albedos[lobe_of(ob)][c]) * e - f64::from(ob.radiance[c]);
+                        let r = b[c] + a[c] * t.albedos[lobe_of(ob)][c] - f64::from(ob.radiance[c]);
                         l += r * r;
                         n += f64::from(ob.radiance[c]).powi(2);
                     }

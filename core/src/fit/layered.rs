@@ -13,23 +13,25 @@
 //!
 //! ## Loss and its gradient
 //! The data term is the relative weighted ℓ2 of [`super::loss`],
-//! `L = Σ_o Σ_c w_oc (F_c(wi, wo) · E_oc − y_oc)² / Σ_o Σ_c w_oc y_oc²`, over every
-//! observation `o` of every texel, where `F` is the layered BSDF (the expectation of the
-//! estimator at `max_bounces`). Each step estimates its gradient without bias: per
-//! observation and channel, the `samples` paths are split into two independent halves
-//! `A` and `B`, each giving an estimate `F̂` and its parameter derivatives `∂F̂`
-//! (forward mode along fixed paths, `layered::walk`), and
-//! `∂[w r²] ≈ w E (r_A ∂F̂_B + r_B ∂F̂_A)`, `r = F̂ E − y`. Since `A` and `B` are
-//! independent, its expectation is `2 w r E ∂F` — the gradient of the loss *at the
-//! expected prediction* (not of the expected loss of a noisy render, which would add
-//! `w E² Var F̂` and pull the fit toward low-variance parameters). The reported loss is
+//! `L = Σ_o Σ_c w_oc (p_oc − y_oc)² / Σ_o Σ_c w_oc y_oc²`, over every observation `o` of
+//! every texel, where `p_oc = ¼ Σ_q F_c(wi_q, wo_q) · E_qc` is the prediction, the mean
+//! over the texel's four quarters (`obs`, "Four frames per texel"), and `F` the layered
+//! BSDF (the expectation of the estimator at `max_bounces`). Each path is sampled in a
+//! quarter drawn uniformly and weighted by its `E` ([`pick_frame`]), an unbiased estimate
+//! of `p`. Each step estimates its gradient without bias: per observation and channel,
+//! the `samples` paths are split into two independent halves `A` and `B`, each giving an
+//! estimate `p̂` and its parameter derivatives `∂p̂` (forward mode along fixed paths,
+//! `layered::walk`), and `∂[w r²] ≈ w (r_A ∂p̂_B + r_B ∂p̂_A)`, `r = p̂ − y`. Since `A`
+//! and `B` are independent, its expectation is `2 w r ∂p` — the gradient of the loss *at
+//! the expected prediction* (not of the expected loss of a noisy render, which would add
+//! `w Var p̂` and pull the fit toward low-variance parameters). The reported loss is
 //! likewise `w r_A r_B`, unbiased for `w r²`.
 //!
 //! The weights `w` are held constant in the gradient, computed from a per-observation
 //! table of the estimator's mean and single-path variance, measured with
 //! `variance_samples` paths at the phase's start and then refreshed as an exponential
 //! moving average of the paths each step draws (iteratively reweighted least squares):
-//! for [`LossKind::VarianceWeighted`] `w = 1/Var` with `Var = E² Var₁(F̂)/samples` the
+//! for [`LossKind::VarianceWeighted`] `w = 1/Var` with `Var = Var₁(p̂)/samples` the
 //! Monte Carlo variance of the rendered value with this phase's samples per observation
 //! (plus [`LossKind::weight`]'s small relative and absolute floors); the table's values,
 //! not this step's paths, set the weight, so the weight is independent of the residual.
@@ -56,7 +58,7 @@
 use super::adam::Adam;
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
 use super::loss::{median_radiance, total_variation_owned, LossKind};
-use super::obs::{Obs, Observations};
+use super::obs::{Frame, Obs, Observations, FRAMES, FRAME_WEIGHT};
 use super::texdual::TexDual;
 use super::{check_cancel, FitError, Monitor};
 use crate::bundle::ObjectPlane;
@@ -240,6 +242,34 @@ fn channel(t: &TexelParams, g: &LayeredGlobals, c: usize) -> ChannelParams<f64> 
     }
 }
 
+/// An estimate of an observation's prediction `¼ Σ_q F(wi_q, wo_q) · E_q` per channel
+/// with `samples` paths in each quarter (streams derived from `stream`).
+pub fn predict_obs(
+    p: &LayeredParams,
+    o: &Obs,
+    cfg: WalkConfig,
+    samples: u64,
+    seed: u64,
+    stream: u64,
+) -> [f64; 3] {
+    let mut pred = [0.0; 3];
+    for (q, f) in o.frames.iter().enumerate() {
+        let est = crate::layered::eval(
+            p,
+            f.wi(),
+            f.wo(),
+            cfg,
+            samples,
+            seed,
+            stream ^ ((q as u64) << 60),
+        );
+        for (c, v) in pred.iter_mut().enumerate() {
+            *v += est.mean[c] * f.e(c) * FRAME_WEIGHT;
+        }
+    }
+    pred
+}
+
 /// A texel's parameters as a [`LayeredParams`].
 pub fn layered_params(t: &TexelParams, g: &LayeredGlobals) -> LayeredParams {
     LayeredParams {
@@ -272,8 +302,9 @@ fn texels_of(ta: &[f64], tt: &[f64]) -> Vec<TexelParams> {
         .collect()
 }
 
-/// The estimator's running mean and single-path variance of `F` per channel, for one
-/// observation (the loss weights' source).
+/// The estimator's running mean and single-path variance per channel of one observation's
+/// prediction `F · E` (each path in a random quarter of the texel, [`pick_frame`]) — the
+/// loss weights' source.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ObsStat {
     pub mean: [f32; 3],
@@ -318,11 +349,18 @@ impl Parts for TexDual {
 }
 
 /// The loss weight of channel `c` of an observation from its table entry.
-fn weight(loss: LossKind, st: &ObsStat, o: &Obs, c: usize, samples: u32, scale: f64) -> f64 {
-    let e = f64::from(o.irradiance[c]);
-    let pred = f64::from(st.mean[c]) * e;
-    let var = f64::from(st.var[c]) * e * e / f64::from(samples);
+fn weight(loss: LossKind, st: &ObsStat, c: usize, samples: u32, scale: f64) -> f64 {
+    let pred = f64::from(st.mean[c]);
+    let var = f64::from(st.var[c]) / f64::from(samples);
     loss.weight(pred, Some(var), scale)
+}
+
+/// A quarter of the texel drawn uniformly (`obs`, "Four frames per texel"): a path
+/// sampled in it and weighted by its irradiance estimates the observation's prediction
+/// `¼ Σ_q F(wi_q, wo_q) · E_q` without bias.
+pub(crate) fn pick_frame<'a>(o: &'a Obs, rng: &mut Sampler) -> &'a Frame {
+    let q = ((rng.next_f64() * FRAMES as f64) as usize).min(FRAMES - 1);
+    &o.frames[q]
 }
 
 /// One texel's share of a step.
@@ -384,7 +422,7 @@ fn texel_gradient(
     for (o, st) in list.iter().zip(stats) {
         for c in 0..3 {
             let y = f64::from(o.radiance[c]);
-            out.norm += weight(opts.loss, st, o, c, opts.samples, scale) * y * y;
+            out.norm += weight(opts.loss, st, c, opts.samples, scale) * y * y;
         }
     }
     out.updates = idx.iter().map(|&j| (j, stats[j as usize])).collect();
@@ -428,11 +466,13 @@ fn channel_terms<T: Parts>(
     let beta = opts.variance_ema as f32;
     for (u, &j) in idx.iter().enumerate() {
         let o = &list[j as usize];
-        let (wi, wo) = (o.wi(), o.wo());
         let (mut sa, mut sb) = (T::cst(0.0), T::cst(0.0));
         let (mut sum, mut sum2) = (0.0, 0.0);
         for i in 0..s {
-            let x = walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, rng)[0];
+            let f = pick_frame(o, rng);
+            let e = f.e(c);
+            let x =
+                walk::sample(&slab, &slab0, f.wi(), Query::Point { wo: f.wo() }, cfg, rng)[0] * e;
             if i < half {
                 sa += x;
             } else {
@@ -444,17 +484,16 @@ fn channel_terms<T: Parts>(
         }
         let (va, da) = (sa / half as f64).parts();
         let (vb, db) = (sb / (s - half) as f64).parts();
-        let e = f64::from(o.irradiance[c]);
         let y = f64::from(o.radiance[c]);
-        let w = weight(opts.loss, &stats[j as usize], o, c, opts.samples, scale);
-        let (ra, rb) = (va * e - y, vb * e - y);
+        let w = weight(opts.loss, &stats[j as usize], c, opts.samples, scale);
+        let (ra, rb) = (va - y, vb - y);
         out.loss += factor * w * ra * rb;
-        let k = factor * w * e;
+        let k = factor * w;
         for q in 0..4 {
             out.grad[q * 3 + c] += k * (ra * db[q] + rb * da[q]);
         }
         if T::FULL {
-            let kg = gscale * w * e;
+            let kg = gscale * w;
             // PARAM_NAMES: g_front 4, g_back 5, roughness_front 6, roughness_back 7, ior 8.
             for (gi, q) in [6, 7, 4, 5, 8].into_iter().enumerate() {
                 out.glob[gi] += kg * (ra * db[q] + rb * da[q]);
@@ -573,10 +612,17 @@ fn measure_stats(
         for c in 0..3 {
             let slab = Slab::new(&channel(&tex[k], &g, c));
             for (o, st) in list.iter().zip(out.iter_mut()) {
-                let (wi, wo) = (o.wi(), o.wo());
                 let (mut sum, mut sum2) = (0.0, 0.0);
                 for _ in 0..n {
-                    let v = walk::sample(&slab, &slab, wi, Query::Point { wo }, cfg, &mut rng)[0];
+                    let f = pick_frame(o, &mut rng);
+                    let v = walk::sample(
+                        &slab,
+                        &slab,
+                        f.wi(),
+                        Query::Point { wo: f.wo() },
+                        cfg,
+                        &mut rng,
+                    )[0] * f.e(c);
                     sum += v;
                     sum2 += v * v;
                 }
@@ -1081,18 +1127,8 @@ pub(crate) mod tests {
                 .iter_mut()
                 .enumerate()
             {
-                let f = crate::layered::eval(
-                    &lp,
-                    ob.wi(),
-                    ob.wo(),
-                    cfg,
-                    samples,
-                    99,
-                    (k * 64 + n) as u64,
-                );
-                for c in 0..3 {
-                    ob.radiance[c] = (f.mean[c] * f64::from(ob.irradiance[c])) as f32;
-                }
+                let pred = predict_obs(&lp, ob, cfg, samples, 99, (k * 64 + n) as u64);
+                ob.radiance = pred.map(|v| v as f32);
             }
         }
         (o, truth, globals)
@@ -1118,11 +1154,15 @@ pub(crate) mod tests {
             }
             o.texels.push(t);
             for (n, (wi, wo)) in dirs.iter().enumerate() {
-                o.obs.push(Obs {
-                    capture: n as u32,
+                // A flat texel: its four quarters see the same.
+                let frame = Frame {
                     wi: *wi,
                     wo: *wo,
                     irradiance: [1.0, 0.8, 1.2],
+                };
+                o.obs.push(Obs {
+                    capture: n as u32,
+                    frames: [frame; FRAMES],
                     radiance: [0.05 + 0.01 * t as f32, 0.08, 0.03],
                 });
             }
@@ -1323,7 +1363,7 @@ pub(crate) mod tests {
         let (o, init) = tiny();
         let opts = LayeredFitOptions {
             samples: 2,
-            variance_samples: 40_000,
+            variance_samples: 200_000,
             ..Default::default()
         };
         let state = start(&o, &init, &opts, &Silent).unwrap();
@@ -1340,20 +1380,20 @@ pub(crate) mod tests {
                 let slab = Slab::new(&p.channel(c));
                 // Independent renders of `samples` paths each; also the single paths'
                 // moments, for the standard error of the variances.
-                let reps = 20_000;
+                let reps = 80_000;
                 let (mut renders, mut paths) = (Vec::with_capacity(reps), Vec::new());
-                let e = f64::from(ob.irradiance[c]);
                 for _ in 0..reps {
                     let mut v = 0.0;
                     for _ in 0..opts.samples {
+                        let f = pick_frame(ob, &mut rng);
                         let x = walk::sample(
                             &slab,
                             &slab,
-                            ob.wi(),
-                            Query::Point { wo: ob.wo() },
+                            f.wi(),
+                            Query::Point { wo: f.wo() },
                             cfg,
                             &mut rng,
-                        )[0] * e;
+                        )[0] * f.e(c);
                         v += x;
                         paths.push(x);
                     }
@@ -1376,7 +1416,6 @@ pub(crate) mod tests {
                 let w = weight(
                     LossKind::VarianceWeighted,
                     &st,
-                    ob,
                     c,
                     opts.samples,
                     state.scale,
@@ -1393,10 +1432,7 @@ pub(crate) mod tests {
                     variance_dominated += 1;
                 }
                 // The other losses ignore the variance.
-                assert_eq!(
-                    weight(LossKind::L2, &st, ob, c, opts.samples, state.scale),
-                    1.0
-                );
+                assert_eq!(weight(LossKind::L2, &st, c, opts.samples, state.scale), 1.0);
             }
         }
         assert!(

@@ -3,18 +3,29 @@
 //!
 //! `model.md`'s measurement model at a surface point `x` with normal `n` is
 //! `L = F(wi, wo) · I · max(0, −n_l·wi) · |n·wi| / r² · V(x, p)`. Everything but `F` is
-//! geometry, fixed once the shape is: so an observation stores the local directions
-//! (`wi`, `wo` in the texel's shading frame), the *irradiance factor*
-//! `E = I · max(0, −n_l·wi) · |n·wi| / r²` (RGB) and the observed radiance, and the
-//! predicted value of any material is `F(wi, wo) · E`. The observed radiance is the photo
-//! sampled (bilinearly) where the texel's centre projects; a texel is observed by a capture
-//! when its centre is the first surface point along the camera ray (not hidden by another
-//! part of the sheet), the light reaches it unshadowed, and the photo's pixels around the
-//! projection all lie inside the camera's mask (no mixed object/background pixels).
+//! geometry, fixed once the shape is: so an observation stores local directions (`wi`,
+//! `wo` in a shading frame), the *irradiance factor* `E = I · max(0, −n_l·wi) · |n·wi| /
+//! r² · V` (RGB) and the observed radiance, and the predicted value of any material is
+//! built from `F(wi, wo) · E`. The observed radiance is the photo sampled (bilinearly)
+//! where the texel's centre projects; a texel is observed by a capture when its centre is
+//! the first surface point along the camera ray (not hidden by another part of the sheet),
+//! the photo's pixels around the projection all lie inside the camera's mask (no mixed
+//! object/background pixels), and the light is not grazing.
 //!
-//! The shading frame is that of the height map's central-difference normal at the texel
-//! centre (the average of the four bilinear patches that meet there), the frame the
-//! renderer's footprint samples average to.
+//! # Four frames per texel
+//! The surface is made of bilinear patches between texel centres (`geometry::heightfield`),
+//! so one texel is covered by the corners of four patches, each with its own normal: where
+//! the height changes at the texel scale (a vein one texel wide, a crease) the four
+//! quarters of a texel face quite different ways. A pixel that sees the texel averages
+//! over them, and so does the renderer's footprint; a sharp highlight seen at the single
+//! central-difference normal (their average) would be far off — on `example:leaf`'s
+//! veins the truth's own prediction missed its photos by 6–23 % under front lights that
+//! way, against 2–5 % with the quarters. So each observation holds one [`Frame`] per
+//! quarter, at the quarter's centre (its point, patch normal, light and view directions,
+//! irradiance and shadowing), and the prediction is their mean:
+//! `pred = ¼ Σ_q F(wi_q, wo_q) · E_q`. The photo is sampled once, at the centre.
+//! A capture whose light or camera lies on different sides of the quarters (a lobe
+//! boundary inside the texel) is not used for that texel.
 
 use super::{check_cancel, FitError, Monitor};
 use crate::bundle::{Bundle, LightSpec, ObjectPlane};
@@ -23,31 +34,75 @@ use crate::image::{FloatImage, GrayImage, RgbImage};
 use crate::math::V3;
 use glam::{DVec2, DVec3};
 
-/// One capture's view of one texel.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Obs {
-    /// Index into the bundle's `captures`.
-    pub capture: u32,
-    /// Toward the light, local frame (`+z` the front normal).
+/// Number of frames (texel quarters) per observation, and each one's weight in the
+/// prediction.
+pub const FRAMES: usize = 4;
+pub const FRAME_WEIGHT: f64 = 1.0 / FRAMES as f64;
+
+/// One quarter of a texel seen by one capture.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Frame {
+    /// Toward the light, local frame (`+z` the quarter's front normal).
     pub wi: [f32; 3],
     /// Toward the camera, local frame.
     pub wo: [f32; 3],
-    /// `I · max(0, −n_l·wi) · |n·wi| / r²` per channel: the predicted radiance is `F · E`.
+    /// `I · max(0, −n_l·wi) · |n·wi| / r²` per channel, zero where the quarter is
+    /// shadowed: the quarter's predicted radiance is `F · E`.
     pub irradiance: [f32; 3],
-    /// The photo's radiance at the texel's projection.
-    pub radiance: [f32; 3],
 }
 
-impl Obs {
+impl Frame {
     pub fn wi(&self) -> V3<f64> {
         V3::new(self.wi[0].into(), self.wi[1].into(), self.wi[2].into())
     }
     pub fn wo(&self) -> V3<f64> {
         V3::new(self.wo[0].into(), self.wo[1].into(), self.wo[2].into())
     }
+    /// Irradiance factor of channel `c`.
+    pub fn e(&self, c: usize) -> f64 {
+        f64::from(self.irradiance[c])
+    }
+}
+
+/// One capture's view of one texel.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Obs {
+    /// Index into the bundle's `captures`.
+    pub capture: u32,
+    /// The texel's quarters (all on the same sides of light and camera).
+    pub frames: [Frame; FRAMES],
+    /// The photo's radiance at the texel's projection.
+    pub radiance: [f32; 3],
+}
+
+impl Obs {
     /// Whether the light and the camera are on the same side (reflection, `model.md`).
     pub fn is_reflection(&self) -> bool {
-        (self.wi[2] > 0.0) == (self.wo[2] > 0.0)
+        (self.frames[0].wi[2] > 0.0) == (self.frames[0].wo[2] > 0.0)
+    }
+    /// Whether the light is on the front side.
+    pub fn lit_from_front(&self) -> bool {
+        self.frames[0].wi[2] > 0.0
+    }
+    /// Which albedo of the basic model it involves: 0 diffuse_front, 1 diffuse_back,
+    /// 2 transmission.
+    pub fn lobe(&self) -> usize {
+        lobe_of_sides(self.frames[0].wi[2] > 0.0, self.frames[0].wo[2] > 0.0)
+    }
+    /// `Σ_q FRAME_WEIGHT · E_q` of channel `c`: the prediction of a BSDF constant in
+    /// direction, divided by it.
+    pub fn mean_irradiance(&self, c: usize) -> f64 {
+        self.frames.iter().map(|f| f.e(c)).sum::<f64>() * FRAME_WEIGHT
+    }
+}
+
+/// The basic model's lobe for a light on the front (`lit_front`) and a camera on the
+/// front (`seen_front`).
+pub fn lobe_of_sides(lit_front: bool, seen_front: bool) -> usize {
+    match (lit_front, seen_front) {
+        (true, true) => 0,
+        (false, false) => 1,
+        _ => 2,
     }
 }
 
@@ -132,27 +187,44 @@ impl Default for GatherOptions {
     }
 }
 
-/// Centre point (mm) and central-difference unit normal of texel `(i, j)` of a height map.
-pub fn texel_frame(
+/// A texel's geometry: its centre point (mm) and central-difference unit normal (the
+/// average of the four patches that meet there; used to drop grazing views and lights),
+/// and its four quarters' centre points and patch normals.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TexelGeometry {
+    pub centre: DVec3,
+    pub normal: DVec3,
+    pub quarters: [(DVec3, DVec3); FRAMES],
+}
+
+/// [`TexelGeometry`] of texel `(i, j)` of a height map.
+pub fn texel_geometry(
     height_mm: &FloatImage,
     plane: &ObjectPlane,
     i: usize,
     j: usize,
-) -> (DVec3, DVec3) {
-    texel_frame_with(plane, height_mm.width, height_mm.height, i, j, |i, j| {
+) -> TexelGeometry {
+    texel_geometry_with(plane, height_mm.width, height_mm.height, i, j, |i, j| {
         f64::from(height_mm.get(i, j))
     })
 }
 
-/// [`texel_frame`] for heights given by `at(i, j)` on a `w × h` grid.
-pub fn texel_frame_with(
+/// The quarters' offsets from a texel's centre, in texels `(±¼, ±¼)` (columns, rows).
+pub const QUARTERS: [(i64, i64); FRAMES] = [(-1, -1), (1, -1), (-1, 1), (1, 1)];
+
+/// [`texel_geometry`] for heights given by `at(i, j)` on a `w × h` grid. The surface is
+/// `geometry::heightfield`'s: bilinear between texel centres, the outermost centres
+/// replicated beyond the border. Quarter `(sa, sb)` lies in the patch spanned by texels
+/// `(i, j)`, `(i + sa, j)`, `(i, j + sb)`, `(i + sa, j + sb)`, a quarter texel from the
+/// centre along both axes: it depends on those four heights only.
+pub fn texel_geometry_with(
     plane: &ObjectPlane,
     w: usize,
     h: usize,
     i: usize,
     j: usize,
     at: impl Fn(usize, usize) -> f64,
-) -> (DVec3, DVec3) {
+) -> TexelGeometry {
     let [x, y] = plane.texel_center_mm(i, j, w, h);
     let dx_mm = (plane.max[0] - plane.min[0]) / w as f64;
     let dy_mm = (plane.max[1] - plane.min[1]) / h as f64;
@@ -169,8 +241,65 @@ pub fn texel_frame_with(
     } else {
         0.0
     };
-    let n = DVec3::new(-dhdx, -dhdy, 1.0).normalize();
-    (DVec3::new(x, y, at(i, j)), n)
+    let normal = DVec3::new(-dhdx, -dhdy, 1.0).normalize();
+    let quarters = std::array::from_fn(|q| quarter_geometry(plane, w, h, i, j, q, &at));
+    TexelGeometry {
+        centre: DVec3::new(x, y, at(i, j)),
+        normal,
+        quarters,
+    }
+}
+
+/// The texels whose heights set quarter `q` of texel `(i, j)` on a `w × h` grid:
+/// `(i, j)`, `(i + sa, j)`, `(i, j + sb)`, `(i + sa, j + sb)`, clamped into the grid
+/// (where the border replicates its outermost centres).
+pub fn quarter_corners(w: usize, h: usize, i: usize, j: usize, q: usize) -> [(usize, usize); 4] {
+    let (sa, sb) = QUARTERS[q];
+    let step = |k: usize, s: i64, n: usize| -> usize {
+        if s < 0 {
+            k.saturating_sub(1)
+        } else {
+            (k + 1).min(n - 1)
+        }
+    };
+    let (ia, jb) = (step(i, sa, w), step(j, sb, h));
+    [(i, j), (ia, j), (i, jb), (ia, jb)]
+}
+
+/// The centre point (mm) and patch normal of quarter `q` of texel `(i, j)` (see
+/// [`texel_geometry_with`]).
+pub fn quarter_geometry(
+    plane: &ObjectPlane,
+    w: usize,
+    h: usize,
+    i: usize,
+    j: usize,
+    q: usize,
+    at: impl Fn(usize, usize) -> f64,
+) -> (DVec3, DVec3) {
+    let [x, y] = plane.texel_center_mm(i, j, w, h);
+    let dx_mm = (plane.max[0] - plane.min[0]) / w as f64;
+    let dy_mm = (plane.max[1] - plane.min[1]) / h as f64;
+    let [c00, c10, c01, c11] = quarter_corners(w, h, i, j, q);
+    let (h00, h10, h01, h11) = (
+        at(c00.0, c00.1),
+        at(c10.0, c10.1),
+        at(c01.0, c01.1),
+        at(c11.0, c11.1),
+    );
+    // Bilinear weights a quarter of the way from (i, j) toward the patch's far corner.
+    let (t, r) = (0.25, 0.75);
+    let z = r * r * h00 + t * r * (h10 + h01) + t * t * h11;
+    // Height differences per texel toward the far corner, along each axis.
+    let da = r * (h10 - h00) + t * (h11 - h01);
+    let db = r * (h01 - h00) + t * (h11 - h10);
+    let (sa, sb) = QUARTERS[q];
+    let (sa, sb) = (sa as f64, sb as f64);
+    // Rows run toward −y.
+    let dhdx = sa * da / dx_mm;
+    let dhdy = -sb * db / dy_mm;
+    let p = DVec3::new(x + sa * t * dx_mm, y - sb * t * dy_mm, z);
+    (p, DVec3::new(-dhdx, -dhdy, 1.0).normalize())
 }
 
 /// A world direction in the local frame of normal `n` (the renderer's frame).
@@ -181,7 +310,8 @@ pub fn to_local(n: DVec3, w: DVec3) -> V3<f64> {
     V3::new(t.dot(w), b.dot(w), nn.dot(w))
 }
 
-/// `I · max(0, −n_l·wi) · |n·wi| / r²` and `wi` (world) for a light seen from `x`.
+/// `I · max(0, −n_l·wi) · |n·wi| / r²` (zero where the light does not shine toward `x`)
+/// and `wi` (world) for a light seen from `x`; `None` if `x` is at the light.
 pub fn irradiance(light: &LightSpec, x: DVec3, n: DVec3) -> Option<([f64; 3], DVec3)> {
     let p = DVec3::from_array(light.position);
     let d = p - x;
@@ -192,27 +322,29 @@ pub fn irradiance(light: &LightSpec, x: DVec3, n: DVec3) -> Option<([f64; 3], DV
     let wi = d / r2.sqrt();
     let emission = (-DVec3::from_array(light.axis).dot(wi)).max(0.0);
     let g = emission * n.dot(wi).abs() / r2;
-    (g > 0.0).then(|| (light.intensity.map(|i| i * g), wi))
+    Some((light.intensity.map(|i| i * g), wi))
+}
+
+/// One quarter in double precision (see [`Frame`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameF64 {
+    pub wi: V3<f64>,
+    pub wo: V3<f64>,
+    pub irradiance: [f64; 3],
 }
 
 /// An observation in double precision (see [`Obs`]): what finite differences of the
 /// geometry need, where `f32` rounding would swamp the differences.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ObsF64 {
-    pub wi: V3<f64>,
-    pub wo: V3<f64>,
-    pub irradiance: [f64; 3],
+    pub frames: [FrameF64; FRAMES],
     pub radiance: [f64; 3],
 }
 
 impl ObsF64 {
-    /// Which albedo it involves (as [`super::basic::lobe_of`]).
+    /// Which albedo it involves (as [`Obs::lobe`]).
     pub fn lobe(&self) -> usize {
-        match (self.wi.z > 0.0, self.wo.z > 0.0) {
-            (true, true) => 0,
-            (false, false) => 1,
-            _ => 2,
-        }
+        lobe_of_sides(self.frames[0].wi.z > 0.0, self.frames[0].wo.z > 0.0)
     }
 
     /// The compact form stored per texel, for capture `capture`.
@@ -220,34 +352,67 @@ impl ObsF64 {
         let v = |w: V3<f64>| [w.x as f32, w.y as f32, w.z as f32];
         Obs {
             capture,
-            wi: v(self.wi),
-            wo: v(self.wo),
-            irradiance: self.irradiance.map(|x| x as f32),
+            frames: self.frames.map(|f| Frame {
+                wi: v(f.wi),
+                wo: v(f.wo),
+                irradiance: f.irradiance.map(|x| x as f32),
+            }),
             radiance: self.radiance.map(|x| x as f32),
         }
     }
 }
 
-/// The observation of surface point `x` (normal `n`) seen along `wo` (world, toward the
-/// camera) at pixel `px` of `image`, lit by `light` — no visibility test (the caller has
-/// made it). `None` where the light does not reach the side it faces or `px` is outside
-/// the image.
-pub fn observe_at(
+/// One quarter `(x, n)` seen from `eye` under `light`; `lit` says whether the light
+/// reaches it (shadowing, tested by the caller). `None` if `x` is at the light.
+pub fn quarter_frame(
     light: &LightSpec,
-    image: &RgbImage,
-    x: DVec3,
-    n: DVec3,
-    wo: DVec3,
-    px: DVec2,
-) -> Option<ObsF64> {
+    eye: DVec3,
+    (x, n): (DVec3, DVec3),
+    lit: bool,
+) -> Option<FrameF64> {
     let (e, wi) = irradiance(light, x, n)?;
-    let radiance = crate::color::sample_bilinear(image, px.x, px.y)?;
-    Some(ObsF64 {
+    let wo = (eye - x).normalize();
+    Some(FrameF64 {
         wi: to_local(n, wi),
         wo: to_local(n, wo),
-        irradiance: e,
-        radiance,
+        irradiance: if lit { e } else { [0.0; 3] },
     })
+}
+
+/// The observation of a texel of geometry `g` seen from `eye` at pixel `px` of `image`,
+/// lit by `light`, with `lit(q)` whether quarter `q` is unshadowed — no camera visibility
+/// test (the caller has made it). `None` where `px` is outside the image, the light is
+/// grazing at the centre (`|cos| < min_light_cos` with the central-difference normal),
+/// no quarter is lit, or the quarters disagree on which side light or camera are.
+pub fn observe_texel(
+    light: &LightSpec,
+    image: &RgbImage,
+    g: &TexelGeometry,
+    eye: DVec3,
+    px: DVec2,
+    min_light_cos: f64,
+    lit: impl Fn(usize) -> bool,
+) -> Option<ObsF64> {
+    let (e_centre, wi_centre) = irradiance(light, g.centre, g.normal)?;
+    if g.normal.dot(wi_centre).abs() < min_light_cos || e_centre.iter().all(|&e| e <= 0.0) {
+        return None;
+    }
+    let mut frames = [FrameF64 {
+        wi: V3::new(0.0, 0.0, 1.0),
+        wo: V3::new(0.0, 0.0, 1.0),
+        irradiance: [0.0; 3],
+    }; FRAMES];
+    let mut any_lit = false;
+    for (q, f) in frames.iter_mut().enumerate() {
+        *f = quarter_frame(light, eye, g.quarters[q], lit(q))?;
+        any_lit |= f.irradiance.iter().any(|&e| e > 0.0);
+    }
+    let sides = |f: &FrameF64| (f.wi.z > 0.0, f.wo.z > 0.0);
+    if !any_lit || frames.iter().any(|f| sides(f) != sides(&frames[0])) {
+        return None;
+    }
+    let radiance = crate::color::sample_bilinear(image, px.x, px.y)?;
+    Some(ObsF64 { frames, radiance })
 }
 
 /// Whether every pixel within `margin` of the 2×2 bilinear neighbourhood of `p` is set in
@@ -343,8 +508,9 @@ pub fn gather(
             if !mask.is_set(i, j) || opts.region.is_some_and(|r| !r.contains(i, j)) {
                 continue;
             }
-            let (x, n) = texel_frame(height_mm, &m.object_plane, i, j);
-            // Per camera: the local view direction and the pixel, if the texel is seen.
+            let g = texel_geometry(height_mm, &m.object_plane, i, j);
+            let (x, n) = (g.centre, g.normal);
+            // Per camera: its centre and the pixel, if the texel is seen.
             let seen: Vec<Option<(DVec3, DVec2)>> = cameras
                 .iter()
                 .map(|(cam, cmask)| {
@@ -360,26 +526,27 @@ pub fn gather(
                     if (hit.t - dist).abs() > 0.02 * (1.0 + dist * 1e-3) + 0.05 {
                         return None;
                     }
-                    let wo = -ray.dir;
-                    if n.dot(wo).abs() < opts.min_view_cos {
+                    if n.dot(-ray.dir).abs() < opts.min_view_cos {
                         return None;
                     }
                     let px = cam.project(x)?;
-                    mask_interior(cmask, px, opts.mask_margin_px).then_some((wo, px))
+                    mask_interior(cmask, px, opts.mask_margin_px).then_some((eye, px))
                 })
                 .collect();
             let mut list = Vec::new();
             for v in &views {
-                let Some((wo, px)) = seen[v.camera] else {
+                let Some((eye, px)) = seen[v.camera] else {
                     continue;
                 };
-                if !surface.visible(x, n, DVec3::from_array(v.light.position)) {
-                    continue;
-                }
-                if let Some(o) = observe_at(v.light, v.image, x, n, wo, px) {
-                    if o.wi.z.abs() >= opts.min_light_cos {
-                        list.push(o.to_obs(v.capture));
-                    }
+                let p = DVec3::from_array(v.light.position);
+                let lit = |q: usize| {
+                    let (xq, nq) = g.quarters[q];
+                    surface.visible(xq, nq, p)
+                };
+                if let Some(o) =
+                    observe_texel(v.light, v.image, &g, eye, px, opts.min_light_cos, lit)
+                {
+                    list.push(o.to_obs(v.capture));
                 }
             }
             if !list.is_empty() {
@@ -408,7 +575,129 @@ pub fn gather(
 
 #[cfg(test)]
 mod tests {
+    use super::*;
     use crate::fit::testkit;
+
+    #[test]
+    fn quarters_are_the_height_fields_points_and_normals() {
+        // A bumpy 7×5 height map: every texel's quarters (interior, edges and corners,
+        // where the border replicates) must be the surface points and patch normals of
+        // `Heightfield` at the quarter centres.
+        let (w, h) = (7, 5);
+        let mut height = FloatImage::new(w, h);
+        for j in 0..h {
+            for i in 0..w {
+                let v = 0.3 * ((i * 7 + j * 3) % 5) as f32 - 0.2 * (j as f32);
+                height.data[j * w + i] = v;
+            }
+        }
+        let plane = ObjectPlane {
+            min: [-3.0, -2.0],
+            max: [4.0, 3.0],
+        };
+        let hf = Heightfield::new(plane, &height, None).unwrap();
+        for j in 0..h {
+            for i in 0..w {
+                let g = texel_geometry(&height, &plane, i, j);
+                let c = hf.point_at_texel(i as f64 + 0.5, j as f64 + 0.5);
+                assert!((g.centre - c).length() < 1e-9, "centre {i},{j}");
+                for (q, &(sa, sb)) in QUARTERS.iter().enumerate() {
+                    let u = i as f64 + 0.5 + 0.25 * sa as f64;
+                    let v = j as f64 + 0.5 + 0.25 * sb as f64;
+                    let p = hf.point_at_texel(u, v);
+                    let (x, n) = g.quarters[q];
+                    assert!((x - p).length() < 1e-6, "point {i},{j},{q}: {x} vs {p}");
+                    let n_hf = hf.normal_at(p.x, p.y);
+                    assert!(
+                        (n - n_hf).length() < 1e-6,
+                        "normal {i},{j},{q}: {n} vs {n_hf}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quarters_predict_photos_of_texel_scale_relief_that_the_centre_normal_misses() {
+        // A basic leaf with texels of about a pixel and a half (1.25 mm; as `lamina fit`'s
+        // 256² leaf in the paper rig's full-size photos), under front lights seen from the
+        // front: the relative mismatch of the predictions on the true shape, from the
+        // quarters' mean and from the texel-centre normal alone (their average).
+        let mismatch = |bump_mm: f32| -> (f64, f64) {
+            let mut truth =
+                crate::examples::make("example:leaf", crate::material::ModelKind::Basic, 88, 3)
+                    .unwrap();
+            let w = truth.width;
+            for (k, v) in truth.height_mm.data.iter_mut().enumerate() {
+                let (i, j) = (k % w, k / w);
+                *v += if (i + j) % 2 == 0 { bump_mm } else { -bump_mm };
+            }
+            let p = testkit::problem_of(truth, 204, 170, 4);
+            let o = p.observations();
+            let m = &p.bundle.manifest;
+            let g = |n: &str| p.truth.globals[n];
+            let model = crate::bsdf::basic::BasicModel::new(
+                g("roughness_front"),
+                g("roughness_back"),
+                g("ior"),
+            )
+            .unwrap();
+            let cams: Vec<Camera> = m
+                .cameras
+                .iter()
+                .map(|c| Camera::from_spec(c).unwrap())
+                .collect();
+            let (mut quarters, mut centre, mut den) = (0.0, 0.0, 0.0);
+            for k in 0..o.len() {
+                let t = o.texels[k] as usize;
+                let (i, j) = (t % o.width, t / o.width);
+                let texel = crate::bsdf::basic::BasicTexel::from_params(&p.truth.basic_at(i, j));
+                let geo = texel_geometry(&p.truth.height_mm, &m.object_plane, i, j);
+                for ob in o
+                    .of(k)
+                    .iter()
+                    .filter(|ob| ob.is_reflection() && ob.lit_from_front())
+                {
+                    let cap = &m.captures[ob.capture as usize];
+                    let ci = m.cameras.iter().position(|c| c.id == cap.camera).unwrap();
+                    let eye = cams[ci].center_world();
+                    let light = m.light(&cap.light).unwrap();
+                    let (e, wi) = irradiance(light, geo.centre, geo.normal).unwrap();
+                    let wo = (eye - geo.centre).normalize();
+                    let fc = model.eval(&texel, to_local(geo.normal, wi), to_local(geo.normal, wo));
+                    let mut pred = [0.0; 3];
+                    for f in &ob.frames {
+                        let v = model.eval(&texel, f.wi(), f.wo());
+                        for c in 0..3 {
+                            pred[c] += FRAME_WEIGHT * v[c] * f.e(c);
+                        }
+                    }
+                    for c in 0..3 {
+                        let y = f64::from(ob.radiance[c]);
+                        quarters += (pred[c] - y).powi(2);
+                        centre += (fc[c] * e[c] - y).powi(2);
+                        den += y * y;
+                    }
+                }
+            }
+            ((quarters / den).sqrt(), (centre / den).sqrt())
+        };
+        // With a ±0.06 mm checker of one-texel bumps (facets sloped like `example:leaf`'s
+        // veins, at the highest frequency the grid holds) the quarters must more than
+        // halve the centre normal's error (measured: 6.3 % against 14.2 %; on the leaf as
+        // it is, 2.6 % against 5.5 %).
+        let (smooth_quarters, smooth_centre) = mismatch(0.0);
+        let (quarters, centre) = mismatch(0.06);
+        eprintln!(
+            "smooth: quarters {smooth_quarters:.4}, centre {smooth_centre:.4}; \
+             bumps: quarters {quarters:.4}, centre {centre:.4}"
+        );
+        assert!(
+            centre > 2.0 * quarters,
+            "centre {centre} vs quarters {quarters}"
+        );
+        assert!(quarters < 0.1, "quarters {quarters}");
+    }
 
     #[test]
     fn observations_of_a_basic_material_predict_its_photos() {
@@ -430,12 +719,17 @@ mod tests {
             let (i, j) = (t % o.width, t / o.width);
             let texel = crate::bsdf::basic::BasicTexel::from_params(&p.truth.basic_at(i, j));
             for ob in o.of(k) {
-                let f = model.eval(&texel, ob.wi(), ob.wo());
-                for ((fc, e), r) in f.iter().zip(ob.irradiance).zip(ob.radiance) {
-                    let pred = fc * f64::from(e);
-                    let d = pred - f64::from(r);
+                let mut pred = [0.0; 3];
+                for f in &ob.frames {
+                    let v = model.eval(&texel, f.wi(), f.wo());
+                    for c in 0..3 {
+                        pred[c] += super::FRAME_WEIGHT * v[c] * f.e(c);
+                    }
+                }
+                for (p, r) in pred.iter().zip(ob.radiance) {
+                    let d = p - f64::from(r);
                     num += d * d;
-                    den += pred * pred;
+                    den += p * p;
                 }
             }
         }

@@ -3,17 +3,19 @@
 //! 2021.
 //!
 //! # The loss
-//! At a texel with height `h`, the point `x(h)` and the normal `n(h)` (central
-//! differences, so the four neighbours' heights too) set, for every capture that sees the
-//! texel, where the photo is sampled (`π_k(x)`), the local directions and the irradiance
-//! factor (`obs`). The shape is judged by how well *one* set of basic-model albedos per
+//! At a texel with height `h`, the centre point `x(h)` sets where each capture that sees
+//! the texel samples its photo (`π_k(x)`), and the four quarters of the texel — points
+//! and normals of the bilinear patches around the centre, so the eight neighbours'
+//! heights too — set the local directions and irradiance factors (`obs`, "Four frames
+//! per texel"). The shape is judged by how well *one* set of basic-model albedos per
 //! texel explains all of its observations: the albedos are eliminated in closed form
 //! (`fit::basic`; variable projection) with the globals (one roughness per side and the
 //! ior, fitted coarsely on the initial shape and then held) fixed. A wrong height
 //! misregisters the views — each samples the leaf somewhere else — and tilts the normals,
-//! and no single albedo fits them all. Per texel the loss depends on five heights, so
-//! its gradient is taken by forward differences of the exact texel loss in those five
-//! (the albedos re-eliminated: the envelope theorem makes that the profile gradient),
+//! and no single albedo fits them all. Per texel the loss depends on the nine heights of
+//! its 3×3 neighbourhood, so its gradient is taken by forward differences of the exact
+//! texel loss in those nine (only the quarters a height moves are recomputed; the albedos
+//! re-eliminated: the envelope theorem makes that the profile gradient),
 //! the loss weights held fixed at the unperturbed prediction; visibility (which captures
 //! see a texel, shadows) is recomputed every few steps, as a renderer's discrete
 //! visibility would be held fixed by its derivative.
@@ -43,16 +45,18 @@
 //! the full-resolution photometric loss prefers.
 
 use super::adam::Adam;
-use super::basic::BasicGlobals;
+use super::basic::{frame_coefficients, BasicGlobals};
 use super::loss::{median_radiance, LossKind};
-use super::obs::{gather, observe_at, texel_frame_with, GatherOptions, ObsF64};
+use super::obs::{
+    gather, lobe_of_sides, quarter_corners, quarter_frame, quarter_geometry, GatherOptions, FRAMES,
+};
 use super::sparse::{GridGraph, SpdSolver};
 use super::{check_cancel, FitError, Monitor};
 use crate::bsdf::basic::BasicModel;
-use crate::bundle::{Bundle, LightSpec, ObjectPlane, Side};
+use crate::bundle::{Bundle, LightSpec, ObjectPlane};
 use crate::geometry::Camera;
 use crate::image::{FloatImage, GrayImage, RgbImage};
-use std::f64::consts::PI;
+use glam::DVec3;
 
 /// One coarse-to-fine stage.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -208,40 +212,70 @@ pub fn resample_mask(src: &GrayImage, w: usize, h: usize) -> GrayImage {
     out
 }
 
-/// What a texel's loss needs of one capture that sees it.
+/// What a texel's loss needs of one capture that sees it: the camera, the light, the
+/// photo, and which of the texel's quarters the light reaches (from the last gather:
+/// shadows are held between regathers, as the rest of visibility is).
 #[derive(Clone, Copy)]
 struct View<'a> {
     camera: &'a Camera,
     light: &'a LightSpec,
     image: &'a RgbImage,
+    lit: [bool; FRAMES],
+}
+
+/// Per observed texel (`j · width + i`), the captures that see it and which of its
+/// quarters each one's light reaches.
+type TexelLists = Vec<(u32, Vec<(u32, [bool; FRAMES])>)>;
+
+/// One quarter's share of an observation's prediction `b + a · albedo` per channel
+/// (`basic::frame_coefficients`) and the sides of light and camera there.
+#[derive(Clone, Copy, Debug)]
+struct Quarter {
+    b: [f64; 3],
+    a: [f64; 3],
+    sides: (bool, bool),
+}
+
+/// One view's observation of a texel: its quarters and the photo at the centre's
+/// projection.
+#[derive(Clone, Copy, Debug)]
+struct TexelObs {
+    quarters: [Quarter; FRAMES],
+    radiance: [f64; 3],
+}
+
+impl TexelObs {
+    /// The lobe and `(b, a)` summed over the quarters; `None` if the quarters disagree on
+    /// the sides (a lobe boundary inside the texel: the observation is not used).
+    fn coefficients(&self) -> Option<(usize, [f64; 3], [f64; 3])> {
+        let sides = self.quarters[0].sides;
+        if self.quarters.iter().any(|q| q.sides != sides) {
+            return None;
+        }
+        let (mut b, mut a) = ([0.0; 3], [0.0; 3]);
+        for q in &self.quarters {
+            for c in 0..3 {
+                b[c] += q.b[c];
+                a[c] += q.a[c];
+            }
+        }
+        Some((lobe_of_sides(sides.0, sides.1), b, a))
+    }
 }
 
 /// The closed-form profile loss of one texel's observations for fixed weights (per
 /// observation and channel), or `None` if an observation is lost.
-fn texel_loss(
-    model: &BasicModel<f64>,
-    obs: &[Option<ObsF64>],
-    weights: &[[f64; 3]],
-) -> Option<f64> {
+fn texel_loss(obs: &[Option<TexelObs>], weights: &[[f64; 3]]) -> Option<f64> {
     let mut coef = Vec::with_capacity(obs.len());
     let (mut num, mut den) = ([[0.0; 3]; 3], [[0.0; 3]; 3]);
     for (o, w) in obs.iter().zip(weights) {
         let o = o.as_ref()?;
-        let (wi, wo) = (o.wi, o.wo);
-        let side = if wi.z > 0.0 { Side::Front } else { Side::Back };
-        let a = model.residual_weight(side, wi.z.abs()) / PI;
-        let l = o.lobe();
-        let b = if l == 2 {
-            0.0
-        } else {
-            model.eval_specular(wi, wo)
-        };
+        let (l, b, a) = o.coefficients()?;
         for c in 0..3 {
-            let e = o.irradiance[c];
-            num[l][c] += w[c] * a * e * (o.radiance[c] - b * e);
-            den[l][c] += w[c] * (a * e).powi(2);
+            num[l][c] += w[c] * a[c] * (o.radiance[c] - b[c]);
+            den[l][c] += w[c] * a[c] * a[c];
         }
-        coef.push((b, a));
+        coef.push((l, b, a));
     }
     let x = [0, 1, 2].map(|l| {
         [0, 1, 2].map(|c| {
@@ -253,76 +287,121 @@ fn texel_loss(
         })
     });
     let mut loss = 0.0;
-    for ((o, &(b, a)), w) in obs.iter().zip(&coef).zip(weights) {
+    for ((o, (l, b, a)), w) in obs.iter().zip(&coef).zip(weights) {
         let o = o.as_ref()?;
-        let l = o.lobe();
         for c in 0..3 {
-            let r = o.irradiance[c] * (b + a * x[l][c]) - o.radiance[c];
+            let r = b[c] + a[c] * x[*l][c] - o.radiance[c];
             loss += w[c] * r * r;
         }
     }
     Some(loss)
 }
 
-/// A texel's observations with heights given by `at`.
-fn observe_texel(
-    views: &[View],
+/// Quarter `q` of texel `(i, j)` seen in view `v`, heights given by `at`.
+#[allow(clippy::too_many_arguments)]
+fn observe_quarter(
+    model: &BasicModel<f64>,
+    v: &View,
     plane: &ObjectPlane,
     (w, h): (usize, usize),
     (i, j): (usize, usize),
+    q: usize,
     at: impl Fn(usize, usize) -> f64,
-) -> Vec<Option<ObsF64>> {
-    let (x, n) = texel_frame_with(plane, w, h, i, j, at);
+) -> Option<Quarter> {
+    let xn = quarter_geometry(plane, w, h, i, j, q, at);
+    let f = quarter_frame(v.light, v.camera.center_world(), xn, v.lit[q])?;
+    let (b, a) = frame_coefficients(model, f.wi, f.wo, f.irradiance);
+    Some(Quarter {
+        b,
+        a,
+        sides: (f.wi.z > 0.0, f.wo.z > 0.0),
+    })
+}
+
+/// The photo of view `v` at the projection of texel `(i, j)`'s centre.
+fn photo_at(
+    v: &View,
+    plane: &ObjectPlane,
+    (w, h): (usize, usize),
+    (i, j): (usize, usize),
+    height_mm: f64,
+) -> Option<[f64; 3]> {
+    let [x, y] = plane.texel_center_mm(i, j, w, h);
+    let px = v.camera.project(DVec3::new(x, y, height_mm))?;
+    crate::color::sample_bilinear(v.image, px.x, px.y)
+}
+
+/// A texel's observations in `views` with heights given by `at`.
+fn observe_texel(
+    model: &BasicModel<f64>,
+    views: &[View],
+    plane: &ObjectPlane,
+    wh: (usize, usize),
+    ij: (usize, usize),
+    at: impl Fn(usize, usize) -> f64 + Copy,
+) -> Vec<Option<TexelObs>> {
     views
         .iter()
         .map(|v| {
-            let eye = v.camera.center_world();
-            let wo = (eye - x).normalize();
-            let px = v.camera.project(x)?;
-            observe_at(v.light, v.image, x, n, wo, px)
+            let first = observe_quarter(model, v, plane, wh, ij, 0, at)?;
+            let mut quarters = [first; FRAMES];
+            for (q, slot) in quarters.iter_mut().enumerate().skip(1) {
+                *slot = observe_quarter(model, v, plane, wh, ij, q, at)?;
+            }
+            Some(TexelObs {
+                quarters,
+                radiance: photo_at(v, plane, wh, ij, at(ij.0, ij.1))?,
+            })
         })
         .collect()
 }
 
 /// The loss of the current heights and its gradient with respect to every texel's height
-/// (`w · h`, zero where not involved), over the texels observed in `lists`.
+/// (`w · h`, zero where not involved), over the texels observed in `lists` (each with its
+/// captures and their lit quarters).
 #[allow(clippy::too_many_arguments)]
 fn loss_and_gradient<'v>(
     heights: &[f64],
     (w, h): (usize, usize),
     plane: &ObjectPlane,
-    lists: &[(u32, Vec<u32>)],
-    views_of: &(dyn Fn(u32) -> Option<View<'v>> + Sync),
+    lists: &TexelLists,
+    views_of: &(dyn Fn(u32, [bool; FRAMES]) -> Option<View<'v>> + Sync),
     model: &BasicModel<f64>,
     loss: LossKind,
     scale: f64,
     fd_mm: f64,
 ) -> (f64, f64, Vec<f64>) {
-    // Per listed texel: loss, norm, and the derivative for self, left, right, up, down.
-    let mut out: Vec<(f64, f64, [f64; 5])> = vec![(0.0, 0.0, [0.0; 5]); lists.len()];
+    // Per listed texel: loss, norm, and the derivatives for the 3×3 neighbourhood
+    // (row-major, offsets −1..=1), the heights its quarters depend on.
+    let mut out: Vec<(f64, f64, [f64; 9])> = vec![(0.0, 0.0, [0.0; 9]); lists.len()];
     crate::par::for_each_indexed(&mut out, |k, slot| {
         let (t, caps) = &lists[k];
         let t = *t as usize;
         let (i, j) = (t % w, t / w);
-        let views: Vec<View> = caps.iter().filter_map(|&c| views_of(c)).collect();
-        let base = observe_texel(&views, plane, (w, h), (i, j), |a, b| heights[b * w + a]);
+        let views: Vec<View> = caps
+            .iter()
+            .filter_map(|&(c, lit)| views_of(c, lit))
+            .collect();
+        let at = |a: usize, b: usize| heights[b * w + a];
+        let base = observe_texel(model, &views, plane, (w, h), (i, j), at);
+        // Drop observations lost at the base point (they carry no weight).
+        let keep: Vec<usize> = (0..base.len())
+            .filter(|&q| base[q].is_some_and(|o| o.coefficients().is_some()))
+            .collect();
+        let views: Vec<View> = keep.iter().map(|&q| views[q]).collect();
+        let base: Vec<Option<TexelObs>> = keep.iter().map(|&q| base[q]).collect();
+        // Weights from the photo, its values floored at 2 % of the median: the cameras'
+        // read noise, so dark pixels do not dominate a relative loss.
         let weights: Vec<[f64; 3]> = base
             .iter()
             .map(|o| match o {
-                // Weights from the photo, its values floored at 2 % of the median: the
-                // cameras' read noise, so dark pixels do not dominate a relative loss.
                 Some(o) => o
                     .radiance
                     .map(|r| loss.weight(r.max(0.02 * scale), None, scale)),
                 None => [0.0; 3],
             })
             .collect();
-        // Drop observations lost at the base point (they carry no weight).
-        let keep: Vec<usize> = (0..base.len()).filter(|&q| base[q].is_some()).collect();
-        let views: Vec<View> = keep.iter().map(|&q| views[q]).collect();
-        let weights: Vec<[f64; 3]> = keep.iter().map(|&q| weights[q]).collect();
-        let base: Vec<Option<ObsF64>> = keep.iter().map(|&q| base[q]).collect();
-        let Some(l0) = texel_loss(model, &base, &weights) else {
+        let Some(l0) = texel_loss(&base, &weights) else {
             return;
         };
         let norm: f64 = base
@@ -332,21 +411,38 @@ fn loss_and_gradient<'v>(
                 o.map(|o| (0..3).map(|c| w[c] * o.radiance[c].powi(2)).sum::<f64>())
             })
             .sum();
-        let nbrs = [
-            Some((i, j)),
-            (i > 0).then(|| (i - 1, j)),
-            (i + 1 < w).then(|| (i + 1, j)),
-            (j > 0).then(|| (i, j - 1)),
-            (j + 1 < h).then(|| (i, j + 1)),
-        ];
-        let mut d = [0.0; 5];
-        for (q, nb) in nbrs.iter().enumerate() {
-            let Some((pi, pj)) = *nb else { continue };
-            let obs = observe_texel(&views, plane, (w, h), (i, j), |a, b| {
+        let mut d = [0.0; 9];
+        for (n, dn) in d.iter_mut().enumerate() {
+            let (di, dj) = (n as i64 % 3 - 1, n as i64 / 3 - 1);
+            let (pi, pj) = (i as i64 + di, j as i64 + dj);
+            if pi < 0 || pj < 0 || pi >= w as i64 || pj >= h as i64 {
+                continue;
+            }
+            let (pi, pj) = (pi as usize, pj as usize);
+            let bumped = |a: usize, b: usize| {
                 heights[b * w + a] + if (a, b) == (pi, pj) { fd_mm } else { 0.0 }
-            });
-            if let Some(l1) = texel_loss(model, &obs, &weights) {
-                d[q] = (l1 - l0) / fd_mm;
+            };
+            // Only the quarters whose patch holds the bumped texel change, and the photo
+            // sample only when the centre moves.
+            let obs: Vec<Option<TexelObs>> = views
+                .iter()
+                .zip(&base)
+                .map(|(v, o)| {
+                    let mut o = (*o)?;
+                    for q in 0..FRAMES {
+                        if quarter_corners(w, h, i, j, q).contains(&(pi, pj)) {
+                            o.quarters[q] =
+                                observe_quarter(model, v, plane, (w, h), (i, j), q, bumped)?;
+                        }
+                    }
+                    if (pi, pj) == (i, j) {
+                        o.radiance = photo_at(v, plane, (w, h), (i, j), bumped(i, j))?;
+                    }
+                    Some(o)
+                })
+                .collect();
+            if let Some(l1) = texel_loss(&obs, &weights) {
+                *dn = (l1 - l0) / fd_mm;
             }
         }
         *slot = (l0, norm, d);
@@ -355,24 +451,37 @@ fn loss_and_gradient<'v>(
     let (mut total, mut norm) = (0.0, 0.0);
     for ((t, _), (l, n, d)) in lists.iter().zip(&out) {
         let t = *t as usize;
-        let (i, j) = (t % w, t / w);
+        let (i, j) = ((t % w) as i64, (t / w) as i64);
         total += l;
         norm += n;
-        grad[t] += d[0];
-        if i > 0 {
-            grad[t - 1] += d[1];
-        }
-        if i + 1 < w {
-            grad[t + 1] += d[2];
-        }
-        if j > 0 {
-            grad[t - w] += d[3];
-        }
-        if j + 1 < h {
-            grad[t + w] += d[4];
+        for (k, dk) in d.iter().enumerate() {
+            let (pi, pj) = (i + k as i64 % 3 - 1, j + k as i64 / 3 - 1);
+            if pi >= 0 && pj >= 0 && pi < w as i64 && pj < h as i64 {
+                grad[pj as usize * w + pi as usize] += dk;
+            }
         }
     }
     (total, norm.max(1e-300), grad)
+}
+
+/// Per observed texel, the captures that see it and which of its quarters each one's
+/// light reaches.
+fn lists_of(o: &super::obs::Observations) -> TexelLists {
+    (0..o.len())
+        .map(|k| {
+            let caps = o
+                .of(k)
+                .iter()
+                .map(|ob| {
+                    (
+                        ob.capture,
+                        ob.frames.map(|f| f.irradiance.iter().any(|&e| e > 0.0)),
+                    )
+                })
+                .collect();
+            (o.texels[k], caps)
+        })
+        .collect()
 }
 
 /// The one-texel dilation of `mask`.
@@ -456,7 +565,7 @@ pub fn refine_height(
         };
         // The gather validated the captures (their camera and light exist); one that
         // did not resolve would be left out, never read through another camera.
-        let views_of = |c: u32| -> Option<View<'_>> {
+        let views_of = |c: u32, lit: [bool; FRAMES]| -> Option<View<'_>> {
             let cap = m.captures.get(c as usize)?;
             let camera = cameras
                 .iter()
@@ -466,6 +575,7 @@ pub fn refine_height(
                 camera,
                 light: m.light(&cap.light)?,
                 image: staged.images.get(c as usize)?,
+                lit,
             })
         };
         // Large steps: unknowns are the dilated mask's texels.
@@ -504,7 +614,7 @@ pub fn refine_height(
         let mut u = apply(&x);
         let mut adam = Adam::new(graph.len(), stage.learning_rate_mm);
         adam.uniform = true;
-        let mut lists: Vec<(u32, Vec<u32>)> = Vec::new();
+        let mut lists: TexelLists = Vec::new();
         let mut scale = 1.0;
         for it in 0..stage.iterations {
             check_cancel(monitor)?;
@@ -518,9 +628,7 @@ pub fn refine_height(
                     &super::Silent,
                 )?;
                 scale = median_radiance(o.obs.iter().flat_map(|x| x.radiance));
-                lists = (0..o.len())
-                    .map(|k| (o.texels[k], o.of(k).iter().map(|ob| ob.capture).collect()))
-                    .collect();
+                lists = lists_of(&o);
             }
             let heights: Vec<f64> = heights_img.data.iter().map(|&v| f64::from(v)).collect();
             let (l, norm, grad) = loss_and_gradient(
@@ -594,21 +702,20 @@ mod tests {
         let b = &p.bundle;
         let (w, h) = (p.truth.width, p.truth.height);
         let o = p.observations();
-        let lists: Vec<(u32, Vec<u32>)> = (0..o.len())
-            .map(|k| (o.texels[k], o.of(k).iter().map(|x| x.capture).collect()))
-            .collect();
+        let lists = lists_of(&o);
         let cams: Vec<(String, Camera)> = b
             .manifest
             .cameras
             .iter()
             .map(|c| (c.id.clone(), Camera::from_spec(c).unwrap()))
             .collect();
-        let views_of = |c: u32| {
+        let views_of = |c: u32, lit: [bool; FRAMES]| {
             let cap = &b.manifest.captures[c as usize];
             Some(View {
                 camera: &cams.iter().find(|(id, _)| *id == cap.camera).unwrap().1,
                 light: b.manifest.light(&cap.light).unwrap(),
                 image: &b.images[c as usize],
+                lit,
             })
         };
         let model = BasicModel::new(0.3, 0.4, 1.5).unwrap();

@@ -28,18 +28,16 @@
 //! `weight_samples` paths per observation, as in the fit.
 
 use super::albedo_init::TexelParams;
-use super::basic::{lobe_of, BasicFit};
+use super::basic::{coefficients, lobe_of, BasicFit};
 use super::layered::{layered_params, LayeredFit};
 use super::loss::{median_radiance, LossKind};
-use super::obs::Observations;
+use super::obs::{Observations, FRAMES, FRAME_WEIGHT};
 use super::FitError;
 use crate::bsdf::basic::BasicModel;
-use crate::bundle::Side;
 use crate::layered::slab::Slab;
 use crate::layered::walk::{self, Estimator, Query, WalkConfig};
 use crate::math::{Dual, Real, Sampler};
 use serde::{Deserialize, Serialize};
-use std::f64::consts::PI;
 
 /// Sensitivities of one loss: `values[capture][group]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -224,20 +222,12 @@ pub fn sensitivity_basic(
     for k in 0..obs.len() {
         let x = fit.albedos[k];
         for o in obs.of(k) {
-            let (wi, wo) = (o.wi(), o.wo());
-            let side = if wi.z > 0.0 { Side::Front } else { Side::Back };
-            let w = model.residual_weight(side, wi.z.abs());
             let l = lobe_of(o);
-            let spec = if l == 2 {
-                Dual::cst(0.0)
-            } else {
-                model.eval_specular(wi, wo)
-            };
+            let (b, a) = coefficients(&model, o);
             for c in 0..3 {
-                let e = f64::from(o.irradiance[c]);
-                let f = (spec + w * (x[l][c] / PI)) * e;
+                let f = b[c] + a[c] * x[l][c];
                 let mut j = vec![0.0; 12];
-                j[3 * l + c] = w.v / PI * e;
+                j[3 * l + c] = a[c].v;
                 j[9..12].copy_from_slice(&f.d);
                 rows.push(Row {
                     capture: o.capture,
@@ -299,41 +289,49 @@ pub fn sensitivity_layered(
         let t: &TexelParams = &fit.texels[k];
         let p = layered_params(t, &fit.globals);
         let mut rng = Sampler::new(opts.seed, k as u64);
+        // Each quarter of the texel (`obs`) gets an equal share of the paths; the
+        // prediction is the mean over quarters of `F · E`.
+        let per_quarter = opts.samples.div_ceil(FRAMES as u32);
+        let weight_per_quarter = opts.weight_samples.div_ceil(FRAMES as u32).max(1);
         for o in obs.of(k) {
-            let (wi, wo) = (o.wi(), o.wo());
             for c in 0..3 {
                 let ch = p.channel(c);
                 let (slab, slab0) = (Slab::new(&ch.seeded()), Slab::new(&ch));
-                let mut acc = Dual::<9>::cst(0.0);
-                for _ in 0..opts.samples {
-                    acc += walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, &mut rng)[0];
-                }
-                let f = acc / f64::from(opts.samples);
-                // The rendered value's variance with the fit's samples (as the fit's
-                // weight table), from separate paths.
+                let mut f = Dual::<9>::cst(0.0);
+                // The per-path variance of `F · E_q` over quarters and paths, from
+                // separate paths (the fit's weight table estimates the same).
                 let (mut s1, mut s2) = (0.0, 0.0);
-                let n = opts.weight_samples;
-                for _ in 0..n {
-                    let v = walk::sample(&slab0, &slab0, wi, Query::Point { wo }, cfg, &mut rng)[0];
-                    s1 += v;
-                    s2 += v * v;
+                for fr in &o.frames {
+                    let (wi, wo, e) = (fr.wi(), fr.wo(), fr.e(c));
+                    let mut acc = Dual::<9>::cst(0.0);
+                    for _ in 0..per_quarter {
+                        acc +=
+                            walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, &mut rng)[0];
+                    }
+                    f += acc * (e * FRAME_WEIGHT / f64::from(per_quarter));
+                    for _ in 0..weight_per_quarter {
+                        let v =
+                            walk::sample(&slab0, &slab0, wi, Query::Point { wo }, cfg, &mut rng)[0]
+                                * e;
+                        s1 += v;
+                        s2 += v * v;
+                    }
                 }
-                let nf = f64::from(n);
+                let nf = f64::from(weight_per_quarter * FRAMES as u32);
                 let var1 = ((s2 - s1 * s1 / nf) / (nf - 1.0)).max(0.0);
-                let e = f64::from(o.irradiance[c]);
-                let pred = f.v * e;
+                let pred = f.v;
                 // Parameters: 4 textures × RGB (index 3·texture + channel), then the
                 // globals in LayeredGlobals order.
                 let mut j = vec![0.0; 17];
                 for q in 0..4 {
-                    j[3 * q + c] = f.d[q] * e;
+                    j[3 * q + c] = f.d[q];
                 }
                 for (gi, q) in [6, 7, 4, 5, 8].into_iter().enumerate() {
-                    j[12 + gi] = f.d[q] * e;
+                    j[12 + gi] = f.d[q];
                 }
                 out.push(Row {
                     capture: o.capture,
-                    w: loss.weight(pred, Some(var1 * e * e / fit_samples), scale),
+                    w: loss.weight(pred, Some(var1 / fit_samples), scale),
                     y: f64::from(o.radiance[c]),
                     j,
                 });

@@ -32,8 +32,8 @@
 
 use super::{
     check_sizes, globals_gradient, globals_of, globals_step, layered_params, measure_stats,
-    start_with, texel_terms, texels_of, texture_gradients, texture_step, theta_of_globals,
-    tv_terms, LayeredFit, LayeredFitOptions, LayeredState, TexelGrad,
+    predict_obs, start_with, texel_terms, texels_of, texture_gradients, texture_step,
+    theta_of_globals, tv_terms, LayeredFit, LayeredFitOptions, LayeredState, TexelGrad,
 };
 use crate::bundle::Bundle;
 use crate::fit::adam::Adam;
@@ -493,12 +493,13 @@ pub fn bands(mask: &crate::image::GrayImage, n: usize) -> Vec<TexelRect> {
 }
 
 /// Relative RMSE of held-out observations with the fitted parameters: sums
-/// `Σ (F E − y)², Σ y²` over the channels of every held-out observation of a texel the fit
-/// holds, and the count of observations used; `√(num/den)` is the relative RMSE. The
-/// held-out score in texture space: the same observations as the fit's, from the captures
-/// it never used. `F` is estimated without bias *in the square* as the fit's loss is: two
-/// independent estimates `F̂_A`, `F̂_B` of `samples` paths each give
-/// `(F̂_A E − y)(F̂_B E − y)`, whose mean is `(F E − y)²` (the square of one estimate would
+/// `Σ (p − y)², Σ y²` over the channels of every held-out observation of a texel the fit
+/// holds (`p = ¼ Σ_q F_q E_q` the prediction), and the count of observations used;
+/// `√(num/den)` is the relative RMSE. The held-out score in texture space: the same
+/// observations as the fit's, from the captures it never used. `p` is estimated without
+/// bias *in the square* as the fit's loss is: two independent estimates `p̂_A`, `p̂_B` of
+/// `samples` paths per quarter each ([`super::predict_obs`]) give `(p̂_A − y)(p̂_B − y)`,
+/// whose mean is `(p − y)²` (the square of one estimate would
 /// add its Monte Carlo variance, which at a few paths dominates near specular views).
 pub fn holdout_sums(
     train: &Observations,
@@ -522,11 +523,11 @@ pub fn holdout_sums(
         let p = layered_params(tp, &fit.globals);
         for (m, o) in holdout.of(k).iter().enumerate() {
             let stream = (u64::from(t) << 17) | ((m as u64) << 1);
-            let fa = crate::layered::eval(&p, o.wi(), o.wo(), cfg, samples, seed, stream);
-            let fb = crate::layered::eval(&p, o.wi(), o.wo(), cfg, samples, seed, stream | 1);
+            let fa = predict_obs(&p, o, cfg, samples, seed, stream);
+            let fb = predict_obs(&p, o, cfg, samples, seed, stream | 1);
             for c in 0..3 {
-                let (y, e) = (f64::from(o.radiance[c]), f64::from(o.irradiance[c]));
-                num += (fa.mean[c] * e - y) * (fb.mean[c] * e - y);
+                let y = f64::from(o.radiance[c]);
+                num += (fa[c] - y) * (fb[c] - y);
                 den += y * y;
             }
             n += 1;
@@ -852,11 +853,10 @@ mod tests {
         for k in 0..o.len() {
             let p = layered_params(&fit.texels[k], &tg);
             for (m, ob) in o.of(k).iter().enumerate() {
-                let f =
-                    crate::layered::eval(&p, ob.wi(), ob.wo(), cfg, 4, 5, (k * 1000 + m) as u64);
-                for c in 0..3 {
-                    let y = f64::from(ob.radiance[c]);
-                    naive += (f.mean[c] * f64::from(ob.irradiance[c]) - y).powi(2);
+                let f = predict_obs(&p, ob, cfg, 1, 5, (k * 1000 + m) as u64);
+                for (fc, y) in f.iter().zip(ob.radiance) {
+                    let y = f64::from(y);
+                    naive += (fc - y).powi(2);
                     den += y * y;
                 }
             }

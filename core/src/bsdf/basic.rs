@@ -244,15 +244,40 @@ impl MuGrid {
     fn interp(&self, table: &[D2], mu: D2) -> D2 {
         let x = self.s(mu.max(D2::cst(0.0)).min(D2::cst(1.0))) * (N_MU - 1) as f64;
         let k = (x.val().floor() as usize).min(N_MU - 2);
-        let t = x - k as f64;
-        let at = |i: isize| -> D2 {
+        Self::catmull_rom(|i| table[i], k, x - k as f64)
+    }
+
+    /// [`Self::interp`] at a constant `mu` (the same values; the position's arithmetic in
+    /// plain `f64`, which is most of the cost where the fitter evaluates the model).
+    fn interp_at(&self, table: &[D2], mu: f64) -> D2 {
+        let (k, t) = self.node_at(mu);
+        Self::catmull_rom(|i| table[i], k, D2::cst(t))
+    }
+
+    /// The value alone of [`Self::interp_at`] (the same arithmetic on the value lane).
+    fn value_at(&self, table: &[D2], mu: f64) -> f64 {
+        let (k, t) = self.node_at(mu);
+        Self::catmull_rom(|i| table[i].v, k, t)
+    }
+
+    /// The interval `k` and the fraction `t` in it of a constant `mu`.
+    fn node_at(&self, mu: f64) -> (usize, f64) {
+        let x = self.s(mu.clamp(0.0, 1.0)) * (N_MU - 1) as f64;
+        let k = (x.floor() as usize).min(N_MU - 2);
+        (k, x - k as f64)
+    }
+
+    /// Catmull–Rom between nodes `k` and `k + 1` at fraction `t`, node `i`'s value
+    /// `node(i)`.
+    fn catmull_rom<U: Real>(node: impl Fn(usize) -> U, k: usize, t: U) -> U {
+        let at = |i: isize| -> U {
             let n = N_MU as isize;
             if i < 0 {
-                table[0] * 3.0 - table[1] * 3.0 + table[2]
+                node(0) * 3.0 - node(1) * 3.0 + node(2)
             } else if i >= n {
-                table[N_MU - 1] * 3.0 - table[N_MU - 2] * 3.0 + table[N_MU - 3]
+                node(N_MU - 1) * 3.0 - node(N_MU - 2) * 3.0 + node(N_MU - 3)
             } else {
-                table[i as usize]
+                node(i as usize)
             }
         };
         let k = k as isize;
@@ -576,14 +601,23 @@ impl<T: Real> BasicModel<T> {
         self.d_roughness[side] * v.d[0] + self.d_ior * v.d[1] + v.v
     }
 
+    /// A table at `mu`: where the globals carry no derivatives (`lift` would add zeros)
+    /// the value alone, else with its derivatives.
+    fn table_at(&self, side: usize, table: &[D2], mu: f64) -> T {
+        let grid = &self.tables[side].grid;
+        if T::GLOBALS_CONSTANT {
+            T::cst(grid.value_at(table, mu))
+        } else {
+            self.lift(side, grid.interp_at(table, mu))
+        }
+    }
+
     fn e_ss_at(&self, side: usize, mu: f64) -> T {
-        let t = &self.tables[side];
-        self.lift(side, t.grid.interp(&t.e_ss, D2::cst(mu)))
+        self.table_at(side, &self.tables[side].e_ss, mu)
     }
 
     fn e_spec_at(&self, side: usize, mu: f64) -> T {
-        let t = &self.tables[side];
-        self.lift(side, t.grid.interp(&t.e_spec, D2::cst(mu)))
+        self.table_at(side, &self.tables[side].e_spec, mu)
     }
 
     /// `E_ss(μ)`: the directional albedo of side `side`'s GGX single-scattering lobe with

@@ -277,29 +277,65 @@ pub fn quarter_geometry(
     q: usize,
     at: impl Fn(usize, usize) -> f64,
 ) -> (DVec3, DVec3) {
-    let [x, y] = plane.texel_center_mm(i, j, w, h);
-    let dx_mm = (plane.max[0] - plane.min[0]) / w as f64;
-    let dy_mm = (plane.max[1] - plane.min[1]) / h as f64;
-    let [c00, c10, c01, c11] = quarter_corners(w, h, i, j, q);
-    let (h00, h10, h01, h11) = (
-        at(c00.0, c00.1),
-        at(c10.0, c10.1),
-        at(c01.0, c01.1),
-        at(c11.0, c11.1),
-    );
-    // Bilinear weights a quarter of the way from (i, j) toward the patch's far corner.
-    let (t, r) = (0.25, 0.75);
-    let z = r * r * h00 + t * r * (h10 + h01) + t * t * h11;
-    // Height differences per texel toward the far corner, along each axis.
-    let da = r * (h10 - h00) + t * (h11 - h01);
-    let db = r * (h01 - h00) + t * (h11 - h10);
-    let (sa, sb) = QUARTERS[q];
-    let (sa, sb) = (sa as f64, sb as f64);
-    // Rows run toward −y.
-    let dhdx = sa * da / dx_mm;
-    let dhdy = -sb * db / dy_mm;
-    let p = DVec3::new(x + sa * t * dx_mm, y - sb * t * dy_mm, z);
-    (p, DVec3::new(-dhdx, -dhdy, 1.0).normalize())
+    let corners = quarter_corners(w, h, i, j, q);
+    let heights = corners.map(|(a, b)| at(a, b));
+    QuarterPatch::new(plane, w, h, i, j, q).at(&heights)
+}
+
+/// Where quarter `q` of texel `(i, j)` lies and how its height `z` and its patch's
+/// height differences `(da, db)` (per texel, toward the patch's far corner along each
+/// axis) follow from its corners' heights `[h00, h10, h01, h11]` (as
+/// [`quarter_corners`]): all three are linear in them, with the weights below.
+#[derive(Clone, Copy, Debug)]
+pub struct QuarterPatch {
+    /// The quarter's centre `(x, y)`, mm.
+    pub xy_mm: [f64; 2],
+    /// `∂h/∂x = sa · da / dx`, `∂h/∂y = −sb · db / dy` (rows run toward −y).
+    pub dhdx_per_da: f64,
+    pub dhdy_per_db: f64,
+}
+
+/// Bilinear weights a quarter of the way from a texel's centre toward the patch's far
+/// corner: `z = Σ Z_WEIGHTS[k] h_k`, `da = Σ DA_WEIGHTS[k] h_k`, `db = Σ DB_WEIGHTS[k] h_k`
+/// over the corners `[h00, h10, h01, h11]`.
+pub const Z_WEIGHTS: [f64; 4] = [0.5625, 0.1875, 0.1875, 0.0625];
+pub const DA_WEIGHTS: [f64; 4] = [-0.75, 0.75, -0.25, 0.25];
+pub const DB_WEIGHTS: [f64; 4] = [-0.75, -0.25, 0.75, 0.25];
+
+impl QuarterPatch {
+    pub fn new(plane: &ObjectPlane, w: usize, h: usize, i: usize, j: usize, q: usize) -> Self {
+        let [x, y] = plane.texel_center_mm(i, j, w, h);
+        let dx_mm = (plane.max[0] - plane.min[0]) / w as f64;
+        let dy_mm = (plane.max[1] - plane.min[1]) / h as f64;
+        let (sa, sb) = QUARTERS[q];
+        let (sa, sb) = (sa as f64, sb as f64);
+        Self {
+            xy_mm: [x + sa * 0.25 * dx_mm, y - sb * 0.25 * dy_mm],
+            dhdx_per_da: sa / dx_mm,
+            dhdy_per_db: -sb / dy_mm,
+        }
+    }
+
+    /// `(z, da, db)` from the corners' heights.
+    pub fn params(heights: &[f64; 4]) -> (f64, f64, f64) {
+        let dot = |wts: &[f64; 4]| wts.iter().zip(heights).map(|(a, b)| a * b).sum::<f64>();
+        (dot(&Z_WEIGHTS), dot(&DA_WEIGHTS), dot(&DB_WEIGHTS))
+    }
+
+    /// The point and unit normal for height `z` and height differences `(da, db)`.
+    pub fn point_normal(&self, z: f64, da: f64, db: f64) -> (DVec3, DVec3) {
+        let (dhdx, dhdy) = (self.dhdx_per_da * da, self.dhdy_per_db * db);
+        (
+            DVec3::new(self.xy_mm[0], self.xy_mm[1], z),
+            DVec3::new(-dhdx, -dhdy, 1.0).normalize(),
+        )
+    }
+
+    /// The point and unit normal for the corners' heights.
+    pub fn at(&self, heights: &[f64; 4]) -> (DVec3, DVec3) {
+        let (z, da, db) = Self::params(heights);
+        self.point_normal(z, da, db)
+    }
 }
 
 /// A world direction in the local frame of normal `n` (the renderer's frame).
@@ -372,9 +408,16 @@ pub fn quarter_frame(
 ) -> Option<FrameF64> {
     let (e, wi) = irradiance(light, x, n)?;
     let wo = (eye - x).normalize();
+    // One frame for both directions (as `to_local`).
+    let nn = V3::new(n.x, n.y, n.z);
+    let (t, b) = nn.basis();
+    let local = |w: DVec3| {
+        let w = V3::new(w.x, w.y, w.z);
+        V3::new(t.dot(w), b.dot(w), nn.dot(w))
+    };
     Some(FrameF64 {
-        wi: to_local(n, wi),
-        wo: to_local(n, wo),
+        wi: local(wi),
+        wo: local(wo),
         irradiance: if lit { e } else { [0.0; 3] },
     })
 }

@@ -44,7 +44,8 @@ pub struct GeometryResult {
     /// The refinement's losses (the chosen candidate's).
     pub losses: Vec<f64>,
     /// Per candidate anchor weight: the weight and the full-resolution profile loss of
-    /// its refined shape (the selection criterion); the lowest was kept.
+    /// its shape after every refinement stage but the last (the selection criterion);
+    /// the lowest went on to the last stage.
     pub candidates: Vec<(f64, f64)>,
     /// The chosen anchor weight.
     pub anchor_weight: f64,
@@ -74,8 +75,11 @@ pub struct GeometryOptions {
     /// Adam steps of the coarse globals fit before the refinement.
     pub coarse_basic_iterations: usize,
     /// Candidate weights of the refinement's spring to the initial shape
-    /// ([`RefineOptions::anchor_weight`]); each is refined and the shape whose full-
-    /// resolution profile loss (albedos eliminated, coarse globals) is lowest is kept.
+    /// ([`RefineOptions::anchor_weight`]); each is refined through every stage but the
+    /// last, and the shape whose full-resolution profile loss (albedos eliminated, coarse
+    /// globals) is then lowest goes on to the last stage (the costly full-resolution
+    /// one; the choice is made by then: the spring acts on the low frequencies the
+    /// coarser stages set).
     /// Textured objects pin their shape photometrically and want none; plain ones (paper)
     /// need it to keep modes the photos hardly see from drifting. Empty: the refinement's
     /// own weight only.
@@ -156,51 +160,85 @@ pub fn geometry_phase(
     } else {
         opts.anchor_weights.clone()
     };
-    let mut best: Option<(f64, RefineResult, f64, Observations)> = None;
+    let mut best: Option<(f64, RefineResult, f64)> = None;
     let mut candidates = Vec::new();
-    // One "geometry" bar over every candidate's refinement and the detail stage.
-    let per_candidate: usize = opts.refine.stages.iter().map(|s| s.iterations).sum();
+    // The candidates run every stage but the last; the chosen one runs the last.
+    let (early, last) = match opts.refine.stages.split_last() {
+        Some((last, early)) if !early.is_empty() => (early.to_vec(), vec![*last]),
+        _ => (opts.refine.stages.clone(), Vec::new()),
+    };
+    let steps = |stages: &[Stage]| stages.iter().map(|s| s.iterations).sum::<usize>();
+    let per_candidate = steps(&early);
     let detail_steps = opts.detail.map_or(0, |s| s.iterations);
-    let steps_total = (weights.len() * per_candidate + detail_steps) as u64;
-    // Refines from `start` (its progress from step `offset` of the bar) and scores the
-    // result: the training observations on it and their full-resolution profile loss.
-    let refine_and_score = |start: &FloatImage,
-                            refine: RefineOptions,
-                            offset: usize|
-     -> Result<(RefineResult, Observations, f64), FitError> {
-        let stepped = Stepped {
-            inner: monitor,
-            phase: "geometry",
-            offset: offset as u64,
-            total: steps_total,
-        };
-        let r = refine_height(bundle, &train, start, &initial.mask, &refine, &stepped)?;
+    // One "geometry" bar over every candidate's refinement, the last stage and the
+    // detail stage.
+    let steps_total = (weights.len() * per_candidate + steps(&last) + detail_steps) as u64;
+    let stepped = |offset: usize| Stepped {
+        inner: monitor,
+        phase: "geometry",
+        offset: offset as u64,
+        total: steps_total,
+    };
+    // The training observations on a shape and their full-resolution profile loss.
+    let score = |height_mm: &FloatImage| -> Result<(Observations, f64), FitError> {
         let o = gather(
             bundle,
-            &r.height_mm,
+            height_mm,
             &initial.mask,
             &train,
             &GatherOptions::default(),
             monitor,
         )?;
         let criterion = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
-        Ok((r, o, criterion))
+        Ok((o, criterion))
     };
     for (n, &anchor_weight) in weights.iter().enumerate() {
         let refine = RefineOptions {
+            stages: early.clone(),
             globals: coarse.globals,
             anchor_weight,
             ..opts.refine.clone()
         };
-        let (r, o, criterion) = refine_and_score(&initial.height_mm, refine, n * per_candidate)?;
+        let r = refine_height(
+            bundle,
+            &train,
+            &initial.height_mm,
+            &initial.mask,
+            &refine,
+            &stepped(n * per_candidate),
+        )?;
+        let (_, criterion) = score(&r.height_mm)?;
         candidates.push((anchor_weight, criterion));
         if best.as_ref().is_none_or(|b| criterion < b.0) {
-            best = Some((criterion, r, anchor_weight, o));
+            best = Some((criterion, r, anchor_weight));
         }
     }
-    let Some((criterion, r, anchor_weight, observations)) = best else {
+    let Some((_, mut r, anchor_weight)) = best else {
         return Err(FitError::Invalid("no refinement candidate".into()));
     };
+    let mut offset = weights.len() * per_candidate;
+    if !last.is_empty() {
+        // The last stage, its spring still to the initial shape.
+        let refine = RefineOptions {
+            stages: last.clone(),
+            globals: coarse.globals,
+            anchor_weight,
+            anchor_to: Some(initial.height_mm.clone()),
+            ..opts.refine.clone()
+        };
+        let l = refine_height(
+            bundle,
+            &train,
+            &r.height_mm,
+            &initial.mask,
+            &refine,
+            &stepped(offset),
+        )?;
+        offset += steps(&last);
+        r.height_mm = l.height_mm;
+        r.losses.extend(l.losses);
+    }
+    let (observations, criterion) = score(&r.height_mm)?;
     let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
     let mut detail = None;
     if let Some(stage) = opts.detail.filter(|s| s.iterations > 0) {
@@ -210,7 +248,15 @@ pub fn geometry_phase(
             anchor_weight,
             ..opts.refine.clone()
         };
-        let (d, o, after) = refine_and_score(&height_mm, refine, weights.len() * per_candidate)?;
+        let d = refine_height(
+            bundle,
+            &train,
+            &height_mm,
+            &initial.mask,
+            &refine,
+            &stepped(offset),
+        )?;
+        let (o, after) = score(&d.height_mm)?;
         let kept = after < criterion;
         if kept {
             height_mm = d.height_mm;

@@ -13,10 +13,14 @@
 //! ior, fitted coarsely on the initial shape and then held) fixed. A wrong height
 //! misregisters the views — each samples the leaf somewhere else — and tilts the normals,
 //! and no single albedo fits them all. Per texel the loss depends on the nine heights of
-//! its 3×3 neighbourhood, so its gradient is taken by forward differences of the exact
-//! texel loss in those nine (only the quarters a height moves are recomputed; the albedos
-//! re-eliminated: the envelope theorem makes that the profile gradient),
-//! the loss weights held fixed at the unperturbed prediction; visibility (which captures
+//! its 3×3 neighbourhood. Its gradient: by the envelope theorem the profile loss's
+//! derivative is the partial one at the eliminated albedos; each quarter's coefficients
+//! depend on its patch only through three numbers linear in the patch's corner heights —
+//! its height and the patch's two height differences — so per view and quarter three
+//! forward differences (and one of the photo sample in the centre's height) give, by the
+//! chain rule, the derivative in all nine heights (five forward differences of whole
+//! quarters per quarter would be needed otherwise). The loss weights are held fixed at
+//! the unperturbed prediction; visibility (which captures
 //! see a texel, shadows) is recomputed every few steps, as a renderer's discrete
 //! visibility would be held fixed by its derivative.
 //!
@@ -38,17 +42,28 @@
 //! Each stage's step size decays geometrically (Adam's normalised steps otherwise keep
 //! jittering at the step size, a random walk where the gradient is mostly noise).
 //!
+//! # The overall height
+//! Every texel's gradient carries a small share of the sheet's overall height (how the
+//! views register against each other), which Adam, its steps normalised per texel and
+//! ruled by the detail the photos show, moves only slowly: on `example:leaf` a refinement
+//! once ended 0.31 mm above the truth with its shape about that offset right to 0.025 mm
+//! rms, where the loss itself was 40 % lower 0.3 mm down. So each stage ends with a 1-D
+//! search over a global offset of its heights, on the same loss (spring included),
+//! visibility held ([`offset_search`]: a few loss evaluations, each about a fifth of a
+//! step).
+//!
 //! # An optional spring to the initial shape
 //! `anchor_weight` adds `ρ · mean((x − x₀)²)` (mm²): on a plain, nearly flat sheet the
 //! photos hardly see the sheet's overall height, which then drifts;
-//! [`super::pipeline::geometry_phase`] refines with and without it and keeps the shape
-//! the full-resolution photometric loss prefers.
+//! [`super::pipeline::geometry_phase`] refines with and without it through the coarser
+//! stages and goes on with the shape the full-resolution photometric loss prefers.
 
 use super::adam::Adam;
 use super::basic::{frame_coefficients, BasicGlobals};
 use super::loss::{median_radiance, LossKind};
 use super::obs::{
-    gather, lobe_of_sides, quarter_corners, quarter_frame, quarter_geometry, GatherOptions, FRAMES,
+    gather, lobe_of_sides, quarter_corners, quarter_frame, GatherOptions, QuarterPatch, DA_WEIGHTS,
+    DB_WEIGHTS, FRAMES, Z_WEIGHTS,
 };
 use super::sparse::{GridGraph, SpdSolver};
 use super::{check_cancel, FitError, Monitor};
@@ -93,6 +108,12 @@ pub struct RefineOptions {
     /// height over a plain paper, whose shift changes neither normals nor, without
     /// texture, registration — would otherwise random-walk under Adam's normalised steps.
     pub anchor_weight: f64,
+    /// The shape the spring pulls toward (over the same plane, any size); `None`: the
+    /// refinement's start.
+    pub anchor_to: Option<FloatImage>,
+    /// First step of the search over the sheet's overall height after each stage, mm
+    /// (module docs, "The overall height"); 0: no search.
+    pub offset_step_mm: f64,
 }
 
 impl Default for RefineOptions {
@@ -128,6 +149,8 @@ impl Default for RefineOptions {
             fd_step_mm: 1e-3,
             lr_final: 0.2,
             anchor_weight: 0.0,
+            anchor_to: None,
+            offset_step_mm: 0.05,
         }
     }
 }
@@ -236,48 +259,22 @@ struct Quarter {
     sides: (bool, bool),
 }
 
-/// One view's observation of a texel: its quarters and the photo at the centre's
-/// projection.
-#[derive(Clone, Copy, Debug)]
-struct TexelObs {
-    quarters: [Quarter; FRAMES],
-    radiance: [f64; 3],
-}
-
-impl TexelObs {
-    /// The lobe and `(b, a)` summed over the quarters; `None` if the quarters disagree on
-    /// the sides (a lobe boundary inside the texel: the observation is not used).
-    fn coefficients(&self) -> Option<(usize, [f64; 3], [f64; 3])> {
-        let sides = self.quarters[0].sides;
-        if self.quarters.iter().any(|q| q.sides != sides) {
-            return None;
-        }
-        let (mut b, mut a) = ([0.0; 3], [0.0; 3]);
-        for q in &self.quarters {
-            for c in 0..3 {
-                b[c] += q.b[c];
-                a[c] += q.a[c];
-            }
-        }
-        Some((lobe_of_sides(sides.0, sides.1), b, a))
-    }
-}
-
-/// The closed-form profile loss of one texel's observations for fixed weights (per
-/// observation and channel), or `None` if an observation is lost.
-fn texel_loss(obs: &[Option<TexelObs>], weights: &[[f64; 3]]) -> Option<f64> {
-    let mut coef = Vec::with_capacity(obs.len());
+/// The per-channel albedo solution of a texel from its observations' lobes and
+/// coefficients `(l, b, a)` and photos, for fixed weights: the weighted least-squares
+/// `x_lc` of `b + a · x ≈ y`, clamped to `[0, 1]` (`fit::basic`).
+fn solve_albedos(
+    coef: &[(usize, [f64; 3], [f64; 3])],
+    y: &[[f64; 3]],
+    weights: &[[f64; 3]],
+) -> [[f64; 3]; 3] {
     let (mut num, mut den) = ([[0.0; 3]; 3], [[0.0; 3]; 3]);
-    for (o, w) in obs.iter().zip(weights) {
-        let o = o.as_ref()?;
-        let (l, b, a) = o.coefficients()?;
+    for (((l, b, a), y), w) in coef.iter().zip(y).zip(weights) {
         for c in 0..3 {
-            num[l][c] += w[c] * a[c] * (o.radiance[c] - b[c]);
-            den[l][c] += w[c] * a[c] * a[c];
+            num[*l][c] += w[c] * a[c] * (y[c] - b[c]);
+            den[*l][c] += w[c] * a[c] * a[c];
         }
-        coef.push((l, b, a));
     }
-    let x = [0, 1, 2].map(|l| {
+    [0, 1, 2].map(|l| {
         [0, 1, 2].map(|c| {
             if den[l][c] > 0.0 {
                 (num[l][c] / den[l][c]).clamp(0.0, 1.0)
@@ -285,30 +282,19 @@ fn texel_loss(obs: &[Option<TexelObs>], weights: &[[f64; 3]]) -> Option<f64> {
                 0.0
             }
         })
-    });
-    let mut loss = 0.0;
-    for ((o, (l, b, a)), w) in obs.iter().zip(&coef).zip(weights) {
-        let o = o.as_ref()?;
-        for c in 0..3 {
-            let r = b[c] + a[c] * x[*l][c] - o.radiance[c];
-            loss += w[c] * r * r;
-        }
-    }
-    Some(loss)
+    })
 }
 
-/// Quarter `q` of texel `(i, j)` seen in view `v`, heights given by `at`.
-#[allow(clippy::too_many_arguments)]
+/// Quarter `q` of a texel seen in view `v` with the quarter's patch at height `z` and
+/// height differences `(da, db)`.
 fn observe_quarter(
     model: &BasicModel<f64>,
     v: &View,
-    plane: &ObjectPlane,
-    (w, h): (usize, usize),
-    (i, j): (usize, usize),
+    patch: &QuarterPatch,
     q: usize,
-    at: impl Fn(usize, usize) -> f64,
+    (z, da, db): (f64, f64, f64),
 ) -> Option<Quarter> {
-    let xn = quarter_geometry(plane, w, h, i, j, q, at);
+    let xn = patch.point_normal(z, da, db);
     let f = quarter_frame(v.light, v.camera.center_world(), xn, v.lit[q])?;
     let (b, a) = frame_coefficients(model, f.wi, f.wo, f.irradiance);
     Some(Quarter {
@@ -318,47 +304,92 @@ fn observe_quarter(
     })
 }
 
-/// The photo of view `v` at the projection of texel `(i, j)`'s centre.
-fn photo_at(
-    v: &View,
-    plane: &ObjectPlane,
-    (w, h): (usize, usize),
-    (i, j): (usize, usize),
-    height_mm: f64,
-) -> Option<[f64; 3]> {
-    let [x, y] = plane.texel_center_mm(i, j, w, h);
-    let px = v.camera.project(DVec3::new(x, y, height_mm))?;
+/// The photo of view `v` at the projection of the texel centre `(x, y)` (mm) at height
+/// `z`.
+fn photo_at(v: &View, [x, y]: [f64; 2], z: f64) -> Option<[f64; 3]> {
+    let px = v.camera.project(DVec3::new(x, y, z))?;
     crate::color::sample_bilinear(v.image, px.x, px.y)
 }
 
-/// A texel's observations in `views` with heights given by `at`.
-fn observe_texel(
+/// One view's terms of a texel's loss: the observation's lobe, coefficients summed over
+/// the quarters and photo, and their derivatives — per quarter in its patch's height
+/// differences `(da, db)` and its height `z`, and the photo's in the centre's height.
+struct ViewTerms {
+    lobe: usize,
+    b: [f64; 3],
+    a: [f64; 3],
+    y: [f64; 3],
+    /// Per quarter: `(∂b/∂da, ∂a/∂da, ∂b/∂db, ∂a/∂db, ∂b/∂z, ∂a/∂z)`.
+    d_quarters: [[[f64; 3]; 6]; FRAMES],
+    dy_dh: [f64; 3],
+}
+
+/// A view's [`ViewTerms`] by forward differences of step `fd`; `None` if the view is lost
+/// at the base heights (a quarter or the photo out of reach, or the quarters on different
+/// sides). A difference whose step loses the quarter or flips its sides counts as zero.
+fn view_terms(
     model: &BasicModel<f64>,
-    views: &[View],
-    plane: &ObjectPlane,
-    wh: (usize, usize),
-    ij: (usize, usize),
-    at: impl Fn(usize, usize) -> f64 + Copy,
-) -> Vec<Option<TexelObs>> {
-    views
-        .iter()
-        .map(|v| {
-            let first = observe_quarter(model, v, plane, wh, ij, 0, at)?;
-            let mut quarters = [first; FRAMES];
-            for (q, slot) in quarters.iter_mut().enumerate().skip(1) {
-                *slot = observe_quarter(model, v, plane, wh, ij, q, at)?;
+    v: &View,
+    patches: &[(QuarterPatch, (f64, f64, f64)); FRAMES],
+    centre: ([f64; 2], f64),
+    fd: Option<f64>,
+) -> Option<ViewTerms> {
+    let mut t = ViewTerms {
+        lobe: 0,
+        b: [0.0; 3],
+        a: [0.0; 3],
+        y: photo_at(v, centre.0, centre.1)?,
+        d_quarters: [[[0.0; 3]; 6]; FRAMES],
+        dy_dh: [0.0; 3],
+    };
+    let mut sides = None;
+    for (q, (patch, (z, da, db))) in patches.iter().enumerate() {
+        let base = observe_quarter(model, v, patch, q, (*z, *da, *db))?;
+        if *sides.get_or_insert(base.sides) != base.sides {
+            return None;
+        }
+        for c in 0..3 {
+            t.b[c] += base.b[c];
+            t.a[c] += base.a[c];
+        }
+        let Some(fd) = fd else { continue };
+        for (k, p) in [(*z, da + fd, *db), (*z, *da, db + fd), (z + fd, *da, *db)]
+            .into_iter()
+            .enumerate()
+        {
+            let Some(moved) =
+                observe_quarter(model, v, patch, q, p).filter(|m| m.sides == base.sides)
+            else {
+                continue;
+            };
+            for c in 0..3 {
+                t.d_quarters[q][2 * k][c] = (moved.b[c] - base.b[c]) / fd;
+                t.d_quarters[q][2 * k + 1][c] = (moved.a[c] - base.a[c]) / fd;
             }
-            Some(TexelObs {
-                quarters,
-                radiance: photo_at(v, plane, wh, ij, at(ij.0, ij.1))?,
-            })
-        })
-        .collect()
+        }
+    }
+    let (lit_front, seen_front) = sides?;
+    t.lobe = lobe_of_sides(lit_front, seen_front);
+    if let Some(fd) = fd {
+        if let Some(y1) = photo_at(v, centre.0, centre.1 + fd) {
+            t.dy_dh = [0, 1, 2].map(|c| (y1[c] - t.y[c]) / fd);
+        }
+    }
+    Some(t)
 }
 
 /// The loss of the current heights and its gradient with respect to every texel's height
 /// (`w · h`, zero where not involved), over the texels observed in `lists` (each with its
-/// captures and their lit quarters).
+/// captures and their lit quarters). With `fd_mm` `None` the loss alone (the gradient
+/// zero).
+///
+/// Per texel the loss is the closed-form profile loss `Σ w (b + a · x − y)²` (albedos `x`
+/// eliminated, the weights fixed). By the envelope theorem its derivative in a height is
+/// `Σ 2 w r (∂b + x ∂a − ∂y)` at the eliminated albedos, `r` the residual. `b` and `a`
+/// sum over the quarters, each a function of its point's height `z` and its patch's
+/// height differences `(da, db)` (the normal), all three linear in the patch's four corner
+/// heights ([`QuarterPatch`]); `y`, the photo at the centre's projection, moves with the
+/// centre's height (registration).
 #[allow(clippy::too_many_arguments)]
 fn loss_and_gradient<'v>(
     heights: &[f64],
@@ -369,7 +400,7 @@ fn loss_and_gradient<'v>(
     model: &BasicModel<f64>,
     loss: LossKind,
     scale: f64,
-    fd_mm: f64,
+    fd_mm: Option<f64>,
 ) -> (f64, f64, Vec<f64>) {
     // Per listed texel: loss, norm, and the derivatives for the 3×3 neighbourhood
     // (row-major, offsets −1..=1), the heights its quarters depend on.
@@ -378,71 +409,54 @@ fn loss_and_gradient<'v>(
         let (t, caps) = &lists[k];
         let t = *t as usize;
         let (i, j) = (t % w, t / w);
-        let views: Vec<View> = caps
+        let corners: [[(usize, usize); 4]; FRAMES] =
+            std::array::from_fn(|q| quarter_corners(w, h, i, j, q));
+        let patches: [(QuarterPatch, (f64, f64, f64)); FRAMES] = std::array::from_fn(|q| {
+            let hs = corners[q].map(|(a, b)| heights[b * w + a]);
+            (
+                QuarterPatch::new(plane, w, h, i, j, q),
+                QuarterPatch::params(&hs),
+            )
+        });
+        let centre = (plane.texel_center_mm(i, j, w, h), heights[t]);
+        let terms: Vec<ViewTerms> = caps
             .iter()
             .filter_map(|&(c, lit)| views_of(c, lit))
+            .filter_map(|v| view_terms(model, &v, &patches, centre, fd_mm))
             .collect();
-        let at = |a: usize, b: usize| heights[b * w + a];
-        let base = observe_texel(model, &views, plane, (w, h), (i, j), at);
-        // Drop observations lost at the base point (they carry no weight).
-        let keep: Vec<usize> = (0..base.len())
-            .filter(|&q| base[q].is_some_and(|o| o.coefficients().is_some()))
-            .collect();
-        let views: Vec<View> = keep.iter().map(|&q| views[q]).collect();
-        let base: Vec<Option<TexelObs>> = keep.iter().map(|&q| base[q]).collect();
+        if terms.is_empty() {
+            return;
+        }
         // Weights from the photo, its values floored at 2 % of the median: the cameras'
         // read noise, so dark pixels do not dominate a relative loss.
-        let weights: Vec<[f64; 3]> = base
+        let weights: Vec<[f64; 3]> = terms
             .iter()
-            .map(|o| match o {
-                Some(o) => o
-                    .radiance
-                    .map(|r| loss.weight(r.max(0.02 * scale), None, scale)),
-                None => [0.0; 3],
-            })
+            .map(|o| o.y.map(|r| loss.weight(r.max(0.02 * scale), None, scale)))
             .collect();
-        let Some(l0) = texel_loss(&base, &weights) else {
-            return;
-        };
-        let norm: f64 = base
-            .iter()
-            .zip(&weights)
-            .filter_map(|(o, w)| {
-                o.map(|o| (0..3).map(|c| w[c] * o.radiance[c].powi(2)).sum::<f64>())
-            })
-            .sum();
+        let coef: Vec<(usize, [f64; 3], [f64; 3])> =
+            terms.iter().map(|o| (o.lobe, o.b, o.a)).collect();
+        let ys: Vec<[f64; 3]> = terms.iter().map(|o| o.y).collect();
+        let x = solve_albedos(&coef, &ys, &weights);
+        let (mut l0, mut norm) = (0.0, 0.0);
         let mut d = [0.0; 9];
-        for (n, dn) in d.iter_mut().enumerate() {
-            let (di, dj) = (n as i64 % 3 - 1, n as i64 / 3 - 1);
-            let (pi, pj) = (i as i64 + di, j as i64 + dj);
-            if pi < 0 || pj < 0 || pi >= w as i64 || pj >= h as i64 {
-                continue;
-            }
-            let (pi, pj) = (pi as usize, pj as usize);
-            let bumped = |a: usize, b: usize| {
-                heights[b * w + a] + if (a, b) == (pi, pj) { fd_mm } else { 0.0 }
-            };
-            // Only the quarters whose patch holds the bumped texel change, and the photo
-            // sample only when the centre moves.
-            let obs: Vec<Option<TexelObs>> = views
-                .iter()
-                .zip(&base)
-                .map(|(v, o)| {
-                    let mut o = (*o)?;
-                    for q in 0..FRAMES {
-                        if quarter_corners(w, h, i, j, q).contains(&(pi, pj)) {
-                            o.quarters[q] =
-                                observe_quarter(model, v, plane, (w, h), (i, j), q, bumped)?;
-                        }
+        let offset = |(a, b): (usize, usize)| (b + 1 - j) * 3 + (a + 1 - i);
+        for (o, wt) in terms.iter().zip(&weights) {
+            for c in 0..3 {
+                let xl = x[o.lobe][c];
+                let r = o.b[c] + o.a[c] * xl - o.y[c];
+                l0 += wt[c] * r * r;
+                norm += wt[c] * o.y[c] * o.y[c];
+                let g = 2.0 * wt[c] * r;
+                for (q, dq) in o.d_quarters.iter().enumerate() {
+                    let d_da = dq[0][c] + xl * dq[1][c];
+                    let d_db = dq[2][c] + xl * dq[3][c];
+                    let d_z = dq[4][c] + xl * dq[5][c];
+                    for (n, &corner) in corners[q].iter().enumerate() {
+                        d[offset(corner)] +=
+                            g * (d_da * DA_WEIGHTS[n] + d_db * DB_WEIGHTS[n] + d_z * Z_WEIGHTS[n]);
                     }
-                    if (pi, pj) == (i, j) {
-                        o.radiance = photo_at(v, plane, (w, h), (i, j), bumped(i, j))?;
-                    }
-                    Some(o)
-                })
-                .collect();
-            if let Some(l1) = texel_loss(&obs, &weights) {
-                *dn = (l1 - l0) / fd_mm;
+                }
+                d[4] -= g * o.dy_dh[c];
             }
         }
         *slot = (l0, norm, d);
@@ -482,6 +496,64 @@ fn lists_of(o: &super::obs::Observations) -> TexelLists {
             (o.texels[k], caps)
         })
         .collect()
+}
+
+/// The offset `δ` (mm) that lowers `f(δ)` most, from `f(0)`: a step of `step` both ways,
+/// doubling downhill while the loss falls (at most six doublings), then the vertex of the
+/// parabola through the last three points; the best point evaluated is returned (0 if
+/// none is lower, or `step` is 0).
+fn offset_search(f: impl Fn(f64) -> f64, step: f64) -> f64 {
+    if step <= 0.0 {
+        return 0.0;
+    }
+    let f0 = f(0.0);
+    let (fp, fm) = (f(step), f(-step));
+    if !(fp < f0 || fm < f0) {
+        // Bracketed at 0: the parabola's vertex, if it is lower.
+        let den = fp + fm - 2.0 * f0;
+        if den > 0.0 {
+            let v = 0.5 * step * (fm - fp) / den;
+            let fv = f(v);
+            if fv < f0 {
+                return v;
+            }
+        }
+        return 0.0;
+    }
+    let dir = if fp < fm { 1.0 } else { -1.0 };
+    // Points along the downhill direction: (δ, f), the last one the lowest so far.
+    let mut pts = vec![(0.0, f0), (dir * step, fp.min(fm))];
+    let mut s = step;
+    for _ in 0..6 {
+        s *= 2.0;
+        let d = dir * s;
+        let fd = f(d);
+        pts.push((d, fd));
+        if fd >= pts[pts.len() - 2].1 {
+            break;
+        }
+    }
+    let (best_d, best_f) =
+        pts.iter()
+            .copied()
+            .fold((0.0, f64::INFINITY), |b, p| if p.1 < b.1 { p } else { b });
+    // The parabola through the best point and its neighbours.
+    let k = pts.iter().position(|p| p.0 == best_d).unwrap_or(0);
+    if k > 0 && k + 1 < pts.len() {
+        let ((a, fa), (b, fb), (c, fc)) = (pts[k - 1], pts[k], pts[k + 1]);
+        let num = (b - a).powi(2) * (fb - fc) - (b - c).powi(2) * (fb - fa);
+        let den = (b - a) * (fb - fc) - (b - c) * (fb - fa);
+        if den.abs() > 0.0 {
+            let v = b - 0.5 * num / den;
+            if v.is_finite() && (v - a) * (v - c) < 0.0 {
+                let fv = f(v);
+                if fv < best_f {
+                    return v;
+                }
+            }
+        }
+    }
+    best_d
 }
 
 /// The one-texel dilation of `mask`.
@@ -606,7 +678,7 @@ pub fn refine_height(
             .map(|k| f64::from(heights_img.data[graph.texel(k)]))
             .collect();
         let x0: Vec<f64> = {
-            let init = resample_height(height0, w, h);
+            let init = resample_height(opts.anchor_to.as_ref().unwrap_or(height0), w, h);
             (0..graph.len())
                 .map(|k| f64::from(init.data[graph.texel(k)]))
                 .collect()
@@ -640,7 +712,7 @@ pub fn refine_height(
                 &model,
                 opts.loss,
                 scale,
-                opts.fd_step_mm,
+                Some(opts.fd_step_mm),
             );
             let n_active = graph.len() as f64;
             let anchor: f64 = x.iter().zip(&x0).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
@@ -671,6 +743,38 @@ pub fn refine_height(
             for (k, &v) in x.iter().enumerate() {
                 heights_img.data[graph.texel(k)] = v as f32;
             }
+        }
+        // The sheet's overall height (module docs, "The overall height").
+        let n_active = graph.len() as f64;
+        let objective = |delta: f64| -> f64 {
+            let hs: Vec<f64> = heights_img
+                .data
+                .iter()
+                .map(|&v| f64::from(v) + delta)
+                .collect();
+            let (l, norm, _) = loss_and_gradient(
+                &hs,
+                (w, h),
+                &plane,
+                &lists,
+                &views_of,
+                &model,
+                opts.loss,
+                scale,
+                None,
+            );
+            let anchor: f64 = x
+                .iter()
+                .zip(&x0)
+                .map(|(a, b)| (a + delta - b).powi(2))
+                .sum::<f64>()
+                * opts.anchor_weight
+                / n_active;
+            l / norm + anchor
+        };
+        let delta = offset_search(objective, opts.offset_step_mm);
+        for v in heights_img.data.iter_mut() {
+            *v += delta as f32;
         }
         // Back to full resolution: the change made at this stage, upsampled.
         let start = resample_height(&current, w, h);
@@ -733,7 +837,7 @@ mod tests {
             &model,
             LossKind::L2,
             scale,
-            2e-5,
+            Some(2e-5),
         );
         assert!(l0 > 0.0);
         // The weights of L2 are constant, so the total loss is a plain function of heights.
@@ -747,7 +851,7 @@ mod tests {
                 &model,
                 LossKind::L2,
                 scale,
-                2e-5,
+                Some(2e-5),
             )
             .0
         };
@@ -768,6 +872,21 @@ mod tests {
             checked += 1;
         }
         assert_eq!(checked, 8);
+    }
+
+    #[test]
+    fn offset_search_finds_the_minimum_of_a_valley_and_keeps_a_flat_loss() {
+        // A parabola with its minimum 0.37 below: reached by doubling then the vertex.
+        let d = offset_search(|x: f64| (x + 0.37).powi(2) + 1.0, 0.05);
+        assert!((d + 0.37).abs() < 1e-9, "{d}");
+        // Bracketed at the start: the vertex in between.
+        let d = offset_search(|x: f64| (x - 0.01).powi(2), 0.05);
+        assert!((d - 0.01).abs() < 1e-9, "{d}");
+        // Nothing lower anywhere: no move.
+        assert_eq!(offset_search(|_| 2.0, 0.05), 0.0);
+        assert_eq!(offset_search(|x: f64| x.abs(), 0.05), 0.0);
+        // Disabled.
+        assert_eq!(offset_search(|x: f64| (x + 1.0).powi(2), 0.0), 0.0);
     }
 
     /// A 32² basic leaf refined from a flat start with the true globals and `opts`' other

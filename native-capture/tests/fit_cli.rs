@@ -72,6 +72,58 @@ fn fit_a_small_basic_bundle_and_resume() {
 }
 
 #[test]
+fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
+    simulate_small_leaf(dir.path(), "4", "f3");
+    let fit_args = [
+        "fit",
+        &d("leaf.lamina"),
+        "--out",
+        &d("fit.laminamat"),
+        "--model",
+        "layered",
+        "--resolution",
+        "24",
+        "--iterations",
+        "geometry=30,basic=15,layered=4",
+        "--holdout-spp",
+        "4",
+    ];
+    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
+    assert!(err.contains("(chosen)"), "{err}");
+    let m = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
+    assert_eq!(m.model, lamina_core::material::ModelKind::Layered);
+    let phases = m.fit["phases"].as_array().unwrap();
+    let names: Vec<&str> = phases
+        .iter()
+        .map(|p| p["phase"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["geometry", "basic", "layered"]);
+    // The start: the basic fit's globals and the geometry phase's coarse ones, each
+    // scored; the lower score is the one chosen.
+    let start = &phases[2]["start"];
+    let cands = start["candidates"].as_array().unwrap();
+    assert_eq!(cands.len(), 2, "{start}");
+    assert_eq!(cands[0]["globals"], phases[1]["globals"], "{start}");
+    assert_eq!(cands[1]["globals"], phases[0]["coarse_globals"], "{start}");
+    let e: Vec<f64> = cands
+        .iter()
+        .map(|c| c["relative_error"].as_f64().unwrap())
+        .collect();
+    assert!(e.iter().all(|x| x.is_finite() && *x > 0.0), "{start}");
+    let best = if e[1] < e[0] { 1 } else { 0 };
+    assert_eq!(start["chosen"].as_u64(), Some(best), "{start}");
+    // A rerun resumes the layered state and keeps the record of its start.
+    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
+    assert!(err.contains("layered: resuming"), "{err}");
+    let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
+    assert_eq!(again.fit["phases"][2]["start"], *start);
+    assert_eq!(again.textures, m.textures);
+    ok(&["validate", &d("fit.laminamat")]);
+}
+
+#[test]
 fn fit_refuses_bad_input_with_one_line() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir

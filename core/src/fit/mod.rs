@@ -32,6 +32,7 @@ pub mod obs;
 pub mod pipeline;
 pub mod refine;
 pub mod sensitivity;
+pub mod start;
 #[cfg(test)]
 mod testkit;
 pub mod texdual;

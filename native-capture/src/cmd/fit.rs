@@ -12,13 +12,13 @@ use anyhow::{bail, Context, Result};
 use indicatif::ProgressBar;
 use lamina_core::bundle::io::{self, native::write_file_atomic};
 use lamina_core::bundle::Bundle;
-use lamina_core::fit::albedo_init::{albedo_mapping, InitOptions as AlbedoInitOptions};
 use lamina_core::fit::basic::{BasicFitOptions, BasicGlobals};
 use lamina_core::fit::colormap;
 use lamina_core::fit::layered::{self, LayeredFitOptions, LayeredState};
 use lamina_core::fit::loss::LossKind;
 use lamina_core::fit::obs::{gather, GatherOptions, Observations};
 use lamina_core::fit::pipeline::{self, GeometryOptions};
+use lamina_core::fit::start::{choose_start, StartOptions};
 use lamina_core::fit::{metrics, pictures, FitError, Monitor};
 use lamina_core::image::FloatImage;
 use lamina_core::imageio;
@@ -272,6 +272,18 @@ pub fn run(args: Args) -> Result<()> {
         _ => Checkpoint::new(key),
     };
     std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
+    if !ck.geometry_done {
+        // A fresh start (new settings, `--restart`, or none yet): an earlier run's layered
+        // state must not be resumed into it.
+        for stale in ["layered_state.json", "layered_start.json"] {
+            let path = ck_dir.join(stale);
+            match std::fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("removing {}", path.display())),
+            }
+        }
+    }
     let save_ck = |ck: &Checkpoint| -> Result<()> {
         write_file_atomic(&ck_file, &serde_json::to_vec_pretty(ck)?)?;
         Ok(())
@@ -458,16 +470,53 @@ pub fn run(args: Args) -> Result<()> {
                 .ok()
                 .and_then(|b| serde_json::from_slice::<LayeredState>(&b).ok())
                 .filter(|s| s.texels == obs.len() && s.observations == obs.obs.len());
+            // How the start was chosen, kept beside the state so a resumed run records it.
+            let start_path = ck_dir.join("layered_start.json");
+            let mut start_record = serde_json::Value::Null;
             let mut state = match resumed {
                 Some(s) => {
                     eprintln!("layered: resuming at iteration {}", s.iteration);
+                    if let Some(v) = std::fs::read(&start_path)
+                        .ok()
+                        .and_then(|b| serde_json::from_slice(&b).ok())
+                    {
+                        start_record = v;
+                    }
                     s
                 }
                 None => {
+                    // Albedo mapping of the basic fit, or of the basic model at the
+                    // geometry phase's coarse globals if that start's layered predictions
+                    // miss the photos less (`fit::start`: the balanced losses cannot see
+                    // a start's spikes).
                     let bfit = pipeline::basic_fit_of(&basic, &obs).map_err(fit_err)?;
-                    let start = albedo_mapping(&bfit, &AlbedoInitOptions::default(), &monitor)
-                        .map_err(fit_err)?;
-                    layered::start(&obs, &start, &lopts, &monitor).map_err(fit_err)?
+                    let alternatives: Vec<BasicGlobals> = ck.coarse_globals.into_iter().collect();
+                    let bopts = BasicFitOptions {
+                        loss: args.loss.into(),
+                        ..Default::default()
+                    };
+                    let chosen = choose_start(
+                        &obs,
+                        &bfit,
+                        &alternatives,
+                        &bopts,
+                        &StartOptions::default(),
+                        &monitor,
+                    )
+                    .map_err(fit_err)?;
+                    for (i, c) in chosen.candidates.iter().enumerate() {
+                        eprintln!(
+                            "layered start {}: {:?}, plain relative error {:.4}{}",
+                            i,
+                            c.globals,
+                            c.relative_error,
+                            if i == chosen.chosen { " (chosen)" } else { "" }
+                        );
+                    }
+                    start_record =
+                        json!({"candidates": chosen.candidates, "chosen": chosen.chosen});
+                    write_file_atomic(&start_path, &serde_json::to_vec(&start_record)?)?;
+                    layered::start(&obs, &chosen.start, &lopts, &monitor).map_err(fit_err)?
                 }
             };
             while state.iteration < lopts.iterations {
@@ -496,6 +545,9 @@ pub fn run(args: Args) -> Result<()> {
                 lf.globals
             );
             let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals});
+            if !start_record.is_null() {
+                rec["start"] = start_record;
+            }
             if let Some(t) = &truth {
                 if t.model == ModelKind::Layered {
                     rec["truth"] = texture_errors(&m, t);

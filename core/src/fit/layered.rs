@@ -363,6 +363,19 @@ pub(crate) fn pick_frame<'a>(o: &'a Obs, rng: &mut Sampler) -> &'a Frame {
     &o.frames[q]
 }
 
+/// One path's estimate of channel `c` of an observation's prediction `F · E`, in a
+/// quarter drawn by [`pick_frame`] (plain values, no derivatives).
+fn sample_prediction(
+    slab: &Slab<f64>,
+    o: &Obs,
+    c: usize,
+    cfg: WalkConfig,
+    rng: &mut Sampler,
+) -> f64 {
+    let f = pick_frame(o, rng);
+    walk::sample(slab, slab, f.wi(), Query::Point { wo: f.wo() }, cfg, rng)[0] * f.e(c)
+}
+
 /// One texel's share of a step.
 #[derive(Clone, Debug, Default)]
 struct TexelGrad {
@@ -614,15 +627,7 @@ fn measure_stats(
             for (o, st) in list.iter().zip(out.iter_mut()) {
                 let (mut sum, mut sum2) = (0.0, 0.0);
                 for _ in 0..n {
-                    let f = pick_frame(o, &mut rng);
-                    let v = walk::sample(
-                        &slab,
-                        &slab,
-                        f.wi(),
-                        Query::Point { wo: f.wo() },
-                        cfg,
-                        &mut rng,
-                    )[0] * f.e(c);
+                    let v = sample_prediction(&slab, o, c, cfg, &mut rng);
                     sum += v;
                     sum2 += v * v;
                 }
@@ -1385,15 +1390,7 @@ pub(crate) mod tests {
                 for _ in 0..reps {
                     let mut v = 0.0;
                     for _ in 0..opts.samples {
-                        let f = pick_frame(ob, &mut rng);
-                        let x = walk::sample(
-                            &slab,
-                            &slab,
-                            f.wi(),
-                            Query::Point { wo: f.wo() },
-                            cfg,
-                            &mut rng,
-                        )[0] * f.e(c);
+                        let x = sample_prediction(&slab, ob, c, cfg, &mut rng);
                         v += x;
                         paths.push(x);
                     }

@@ -715,10 +715,7 @@ pub fn refine_height(
                 Some(opts.fd_step_mm),
             );
             let n_active = graph.len() as f64;
-            let anchor: f64 = x.iter().zip(&x0).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
-                * opts.anchor_weight
-                / n_active;
-            let l_total = l / norm + anchor;
+            let l_total = l / norm + anchor_term(&x, &x0, 0.0, opts.anchor_weight);
             losses.push(l_total);
             let frac = it as f64 / (stage.iterations.max(2) - 1) as f64;
             adam.learning_rate =
@@ -745,7 +742,6 @@ pub fn refine_height(
             }
         }
         // The sheet's overall height (module docs, "The overall height").
-        let n_active = graph.len() as f64;
         let objective = |delta: f64| -> f64 {
             let hs: Vec<f64> = heights_img
                 .data
@@ -763,14 +759,7 @@ pub fn refine_height(
                 scale,
                 None,
             );
-            let anchor: f64 = x
-                .iter()
-                .zip(&x0)
-                .map(|(a, b)| (a + delta - b).powi(2))
-                .sum::<f64>()
-                * opts.anchor_weight
-                / n_active;
-            l / norm + anchor
+            l / norm + anchor_term(&x, &x0, delta, opts.anchor_weight)
         };
         let delta = offset_search(objective, opts.offset_step_mm);
         for v in heights_img.data.iter_mut() {
@@ -792,6 +781,13 @@ pub fn refine_height(
         losses,
         stage_starts,
     })
+}
+
+/// The anchor's share of the refinement's loss: `weight · mean_k (x_k + delta − x0_k)²`
+/// over the active texels (`delta`: a shift of the whole sheet, the offset search's).
+fn anchor_term(x: &[f64], x0: &[f64], delta: f64, weight: f64) -> f64 {
+    let sum: f64 = x.iter().zip(x0).map(|(a, b)| (a + delta - b).powi(2)).sum();
+    sum * weight / x.len().max(1) as f64
 }
 
 #[cfg(test)]

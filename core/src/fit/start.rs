@@ -138,14 +138,12 @@ pub fn choose_start(
         fit_globals: false,
         ..*basic_opts
     };
-    let mut fits: Vec<Option<BasicFit>> = vec![None];
-    for g in alternatives {
-        if *g != basic.globals {
-            fits.push(Some(fit_basic(obs, *g, &resolve, monitor)?));
-        }
-    }
-    for (i, f) in fits.iter().enumerate() {
-        let bf = f.as_ref().unwrap_or(basic);
+    let resolved = alternatives
+        .iter()
+        .filter(|g| **g != basic.globals)
+        .map(|g| fit_basic(obs, *g, &resolve, monitor))
+        .collect::<Result<Vec<_>, _>>()?;
+    for (i, bf) in std::iter::once(basic).chain(&resolved).enumerate() {
         let start = albedo_mapping(bf, &opts.init, monitor)?;
         let e = plain_relative_error(&start, obs, opts, monitor)?;
         candidates.push(StartCandidate {

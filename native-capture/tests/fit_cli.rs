@@ -46,6 +46,27 @@ fn fit_a_small_basic_bundle_and_resume() {
     assert_eq!(fit["holdout"].as_array().unwrap().len(), 8);
     let rmse = fit["holdout_rmse"].as_f64().unwrap();
     assert!(rmse > 0.0 && rmse < 0.2, "held-out relative RMSE {rmse}");
+    // The converged render's error leaves out the render's own noise; with `--truth`,
+    // the truth's is recorded as the photos' floor.
+    let converged = fit["holdout_rmse_converged"].as_f64().unwrap();
+    assert!(
+        converged > 0.0 && converged < rmse,
+        "{converged} against {rmse}"
+    );
+    for h in fit["holdout"].as_array().unwrap() {
+        let (a, b) = (
+            h["relative_rmse"].as_f64().unwrap(),
+            h["relative_rmse_converged"].as_f64().unwrap(),
+        );
+        assert!(b <= a, "{h}");
+    }
+    let floor = fit["truth_holdout"]["holdout_rmse_converged"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        floor >= 0.0 && floor < converged,
+        "truth {floor} against the fit's {converged}"
+    );
     assert!(fit["losses"].as_array().unwrap().len() > 1);
     let geo = &fit["phases"][0]["truth"];
     assert!(geo["mask_iou"].as_f64().unwrap() > 0.9, "{geo}");

@@ -518,8 +518,15 @@ pub struct HoldoutError {
     pub capture: usize,
     pub camera: String,
     pub light: String,
-    /// `√(Σ (render − photo)² / Σ photo²)` over the pixels inside the camera's mask.
+    /// `√(Σ (render − photo)² / Σ photo²)` over the pixels inside the camera's mask, of
+    /// a render with the options' samples per pixel (its Monte Carlo noise included).
     pub relative_rmse: f64,
+    /// The same for the *converged* render, the expectation `R̄` of the renderer: a second,
+    /// independent render `B` beside the first `A` gives `Σ (A − photo)(B − photo)`,
+    /// whose expectation is `Σ (R̄ − photo)²` exactly (`A` and `B` are independent), so
+    /// the render's own noise is removed without bias in the square; the photo's noise
+    /// stays in. Negative estimates (a converged render within the noise) count as 0.
+    pub relative_rmse_converged: f64,
     /// Per pixel `|render − photo|` (mean over channels) relative to the mean photo
     /// value inside the mask; 0 outside it.
     pub error_map: FloatImage,
@@ -527,7 +534,11 @@ pub struct HoldoutError {
 }
 
 /// Render every held-out capture of `bundle` with `material` (image space, `model.md`'s
-/// measurement model: the same renderer as `lamina render`) and compare.
+/// measurement model: the same renderer as `lamina render`) and compare. Each camera is
+/// rendered twice, with independent random numbers ([`HoldoutError::relative_rmse_converged`]),
+/// both streams apart from the one `lamina simulate` draws with the same seed: a
+/// simulated photo and its render would otherwise share their Monte Carlo noise and
+/// agree better than the material does.
 pub fn holdout_errors(
     bundle: &Bundle,
     material: &Material,
@@ -536,6 +547,11 @@ pub fn holdout_errors(
 ) -> Result<Vec<HoldoutError>, RenderError> {
     let scene = Scene::new(material)?;
     let m = &bundle.manifest;
+    let with_seed = |salt: u64| RenderOptions {
+        seed: opts.seed ^ salt,
+        ..*opts
+    };
+    let (first, second) = (with_seed(0x401d_0a7a), with_seed(0x401d_0b7b));
     let mut out = Vec::new();
     for cam in &m.cameras {
         let caps: Vec<usize> = (0..m.captures.len())
@@ -552,48 +568,73 @@ pub fn holdout_errors(
                 })
             })
             .collect::<Result<_, _>>()?;
-        let r = scene.render_camera(cam, &lights, opts, &AtomicUsize::new(0), cancel)?;
+        let a = scene.render_camera(cam, &lights, &first, &AtomicUsize::new(0), cancel)?;
+        let b = scene.render_camera(cam, &lights, &second, &AtomicUsize::new(0), cancel)?;
         let cmask = bundle.masks.get(&cam.id);
+        let inside = |p: usize| cmask.is_none_or(|mk| mk.data.get(p).is_some_and(|&v| v >= 128));
         for (n, &k) in caps.iter().enumerate() {
-            let photo = &bundle.images[k];
-            let render = &r.images[n];
-            let inside =
-                |p: usize| cmask.is_none_or(|mk| mk.data.get(p).is_some_and(|&v| v >= 128));
-            let (mut num, mut den, mut sum, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-            for p in 0..photo.data.len() {
-                if !inside(p) {
-                    continue;
-                }
-                for c in 0..3 {
-                    let (a, b) = (f64::from(render.data[p][c]), f64::from(photo.data[p][c]));
-                    num += (a - b) * (a - b);
-                    den += b * b;
-                    sum += b;
-                    cnt += 1.0;
-                }
-            }
-            let mean = (sum / cnt.max(1.0)).max(1e-30);
-            let mut map = FloatImage::new(photo.width, photo.height);
-            for p in 0..photo.data.len() {
-                if inside(p) {
-                    let d: f64 = (0..3)
-                        .map(|c| (f64::from(render.data[p][c]) - f64::from(photo.data[p][c])).abs())
-                        .sum::<f64>()
-                        / 3.0;
-                    map.data[p] = (d / mean) as f32;
-                }
-            }
+            let e = compare(&bundle.images[k], &a.images[n], &b.images[n], inside);
             out.push(HoldoutError {
                 capture: k,
                 camera: cam.id.clone(),
                 light: m.captures[k].light.clone(),
-                relative_rmse: (num / den.max(1e-300)).sqrt(),
-                error_map: map,
-                render: render.clone(),
+                relative_rmse: e.relative_rmse,
+                relative_rmse_converged: e.relative_rmse_converged,
+                error_map: e.error_map,
+                render: a.images[n].clone(),
             });
         }
     }
     Ok(out)
+}
+
+/// A photo against two independent renders of it.
+struct Comparison {
+    relative_rmse: f64,
+    relative_rmse_converged: f64,
+    error_map: FloatImage,
+}
+
+/// [`HoldoutError`]'s measures of `photo` against renders `a` (the reported one) and `b`
+/// over the pixels where `inside` holds.
+fn compare(
+    photo: &RgbImage,
+    a: &RgbImage,
+    b: &RgbImage,
+    inside: impl Fn(usize) -> bool,
+) -> Comparison {
+    let (mut num, mut cross, mut den, mut sum, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for p in 0..photo.data.len() {
+        if !inside(p) {
+            continue;
+        }
+        for c in 0..3 {
+            let y = f64::from(photo.data[p][c]);
+            let (ra, rb) = (f64::from(a.data[p][c]) - y, f64::from(b.data[p][c]) - y);
+            num += ra * ra;
+            cross += ra * rb;
+            den += y * y;
+            sum += y;
+            cnt += 1.0;
+        }
+    }
+    let mean = (sum / cnt.max(1.0)).max(1e-30);
+    let mut map = FloatImage::new(photo.width, photo.height);
+    for p in 0..photo.data.len() {
+        if inside(p) {
+            let d: f64 = (0..3)
+                .map(|c| (f64::from(a.data[p][c]) - f64::from(photo.data[p][c])).abs())
+                .sum::<f64>()
+                / 3.0;
+            map.data[p] = (d / mean) as f32;
+        }
+    }
+    let den = den.max(1e-300);
+    Comparison {
+        relative_rmse: (num / den).sqrt(),
+        relative_rmse_converged: (cross.max(0.0) / den).sqrt(),
+        error_map: map,
+    }
 }
 
 #[cfg(test)]
@@ -612,6 +653,51 @@ mod tests {
         fn cancelled(&self) -> bool {
             false
         }
+    }
+
+    /// Renders `a`, `b` = a biased image (the converged render is 10 % above the photo)
+    /// plus independent uniform noise of standard deviation 0.3: the plain measure sees
+    /// `√(0.1² + 0.3²)`, the converged one `0.1`. Tolerances: four standard errors of
+    /// the estimated mean squares over the 3 · 20 000 values.
+    #[test]
+    fn converged_holdout_error_removes_the_renders_noise_and_keeps_its_bias() {
+        use crate::math::Sampler;
+        let (w, h) = (200, 100);
+        let photo = RgbImage {
+            width: w,
+            height: h,
+            data: vec![[1.0; 3]; w * h],
+        };
+        let mut rng = Sampler::new(7, 0);
+        let half = 0.3 * 3f64.sqrt();
+        let mut noisy = || {
+            let mut img = photo.clone();
+            for px in &mut img.data {
+                for v in px.iter_mut() {
+                    *v = (1.1 + half * (2.0 * rng.next_f64() - 1.0)) as f32;
+                }
+            }
+            img
+        };
+        let (a, b) = (noisy(), noisy());
+        let e = compare(&photo, &a, &b, |_| true);
+        let n = (3 * w * h) as f64;
+        // Var of one term (0.1 + ε)²: E(0.1+ε)⁴ − (0.01 + 0.09)², ε uniform (E ε⁴ = 9/5 σ⁴).
+        let (s2, s4) = (0.09, 0.09f64 * 0.09 * 9.0 / 5.0);
+        let var_sq = 0.01f64.powi(2) + 6.0 * 0.01 * s2 + s4 - (0.01 + s2).powi(2);
+        let se_plain = (var_sq / n).sqrt();
+        // One cross term (0.1 + ε_a)(0.1 + ε_b): variance (0.01 + σ²)² − 0.01².
+        let se_cross = (((0.01 + s2) * (0.01 + s2) - 1e-4) / n).sqrt();
+        let plain_sq = e.relative_rmse * e.relative_rmse;
+        let conv_sq = e.relative_rmse_converged * e.relative_rmse_converged;
+        assert!((plain_sq - 0.1).abs() < 4.0 * se_plain, "{plain_sq}");
+        assert!((conv_sq - 0.01).abs() < 4.0 * se_cross, "{conv_sq}");
+        // Identical renders: the converged measure is the plain one.
+        let same = compare(&photo, &a, &a, |_| true);
+        assert!((same.relative_rmse_converged - same.relative_rmse).abs() < 1e-12);
+        // Outside the mask nothing counts.
+        let none = compare(&photo, &a, &b, |_| false);
+        assert_eq!(none.relative_rmse_converged, 0.0);
     }
 
     #[test]

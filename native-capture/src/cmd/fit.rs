@@ -579,19 +579,47 @@ pub fn run(args: Args) -> Result<()> {
             &report.join(format!("holdout_{}_{}.png", e.camera, e.light)),
             pic,
         )?;
-        holdout
-            .push(json!({"camera": e.camera, "light": e.light, "relative_rmse": e.relative_rmse}));
+        holdout.push(json!({
+            "camera": e.camera,
+            "light": e.light,
+            "relative_rmse": e.relative_rmse,
+            "relative_rmse_converged": e.relative_rmse_converged,
+        }));
         eprintln!(
-            "held out {}_{}: relative RMSE {:.2} %",
+            "held out {}_{}: relative RMSE {:.2} % ({} spp), {:.2} % converged",
             e.camera,
             e.light,
-            100.0 * e.relative_rmse
+            100.0 * e.relative_rmse,
+            ropts.spp,
+            100.0 * e.relative_rmse_converged
         );
     }
-    let holdout_rmse = if hold.is_empty() {
-        serde_json::Value::Null
-    } else {
-        json!(hold.iter().map(|e| e.relative_rmse).sum::<f64>() / hold.len() as f64)
+    let mean_of = |f: fn(&pipeline::HoldoutError) -> f64| {
+        if hold.is_empty() {
+            serde_json::Value::Null
+        } else {
+            json!(hold.iter().map(f).sum::<f64>() / hold.len() as f64)
+        }
+    };
+    let holdout_rmse = mean_of(|e| e.relative_rmse);
+    let holdout_rmse_converged = mean_of(|e| e.relative_rmse_converged);
+    // With a ground truth, the floor these photos set: the truth's own converged error.
+    let truth_holdout = match &truth {
+        Some(t) if !hold.is_empty() => {
+            let floor = pipeline::holdout_errors(&bundle, t, &ropts, &stop)?;
+            let per: Vec<_> = floor
+                .iter()
+                .map(|e| json!({"camera": e.camera, "light": e.light, "relative_rmse_converged": e.relative_rmse_converged}))
+                .collect();
+            let mean = floor.iter().map(|e| e.relative_rmse_converged).sum::<f64>()
+                / floor.len().max(1) as f64;
+            eprintln!(
+                "held out, the truth itself: {:.2} % converged (the photos' noise)",
+                100.0 * mean
+            );
+            json!({"holdout": per, "holdout_rmse_converged": mean})
+        }
+        _ => serde_json::Value::Null,
     };
     let last_losses = ck
         .phases
@@ -608,6 +636,8 @@ pub fn run(args: Args) -> Result<()> {
         "losses": last_losses,
         "iterations": iterations,
         "holdout_rmse": holdout_rmse,
+        "holdout_rmse_converged": holdout_rmse_converged,
+        "holdout_spp": ropts.spp,
         "holdout": holdout,
         "phases": ck.phases,
         "loss": LossKind::from(args.loss).name(),
@@ -620,6 +650,9 @@ pub fn run(args: Args) -> Result<()> {
         if t.model == material.model {
             record["truth"] = texture_errors(&material, t);
         }
+    }
+    if !truth_holdout.is_null() {
+        record["truth_holdout"] = truth_holdout;
     }
     material.fit = record;
     plot_losses(&ck.phases, &report.join("loss.svg"))?;

@@ -32,9 +32,11 @@
 //! `variance_samples` paths at the phase's start and then refreshed as an exponential
 //! moving average of the paths each step draws (iteratively reweighted least squares):
 //! for [`LossKind::VarianceWeighted`] `w = 1/Var` with `Var = Var₁(p̂)/samples` the
-//! Monte Carlo variance of the rendered value with this phase's samples per observation
-//! (plus [`LossKind::weight`]'s small relative and absolute floors); the table's values,
-//! not this step's paths, set the weight, so the weight is independent of the residual.
+//! Monte Carlo variance of the rendered value with this phase's samples per observation,
+//! taken at the photo's level `y` (`Var · (y/p̂)²`, [`LossKind::weight_at_photo`]: a
+//! mispredicted spike cannot weight itself away), plus [`LossKind::weight`]'s small
+//! relative and absolute floors; the table's values, not this step's paths, set the
+//! weight, so the weight is independent of the residual.
 //! The table is not part of the checkpoint; a resumed run re-measures it.
 //!
 //! Speed: per texel and step only `obs_per_texel` of its observations are used (a
@@ -348,11 +350,12 @@ impl Parts for TexDual {
     const FULL: bool = false;
 }
 
-/// The loss weight of channel `c` of an observation from its table entry.
-fn weight(loss: LossKind, st: &ObsStat, c: usize, samples: u32, scale: f64) -> f64 {
+/// The loss weight of channel `c` of an observation whose photo is `y`, from its table
+/// entry (the variance at the photo's level, [`LossKind::weight_at_photo`]).
+fn weight(loss: LossKind, st: &ObsStat, c: usize, samples: u32, scale: f64, y: f64) -> f64 {
     let pred = f64::from(st.mean[c]);
     let var = f64::from(st.var[c]) / f64::from(samples);
-    loss.weight(pred, Some(var), scale)
+    loss.weight_at_photo(pred, var, y, scale)
 }
 
 /// A quarter of the texel drawn uniformly (`obs`, "Four frames per texel"): a path
@@ -435,7 +438,7 @@ fn texel_gradient(
     for (o, st) in list.iter().zip(stats) {
         for c in 0..3 {
             let y = f64::from(o.radiance[c]);
-            out.norm += weight(opts.loss, st, c, opts.samples, scale) * y * y;
+            out.norm += weight(opts.loss, st, c, opts.samples, scale, y) * y * y;
         }
     }
     out.updates = idx.iter().map(|&j| (j, stats[j as usize])).collect();
@@ -498,7 +501,7 @@ fn channel_terms<T: Parts>(
         let (va, da) = (sa / half as f64).parts();
         let (vb, db) = (sb / (s - half) as f64).parts();
         let y = f64::from(o.radiance[c]);
-        let w = weight(opts.loss, &stats[j as usize], c, opts.samples, scale);
+        let w = weight(opts.loss, &stats[j as usize], c, opts.samples, scale, y);
         let (ra, rb) = (va - y, vb - y);
         out.loss += factor * w * ra * rb;
         let k = factor * w;
@@ -1410,12 +1413,16 @@ pub(crate) mod tests {
                 let se_emp = ((kurt - 1.0) / reps as f64).sqrt();
                 let se_tab = ((kurt1 - 1.0) / f64::from(opts.variance_samples)).sqrt();
                 let tol = 4.5 * (se_emp * se_emp + se_tab * se_tab).sqrt();
+                // At a photo equal to the table's mean the weight is the prediction's own
+                // inverse variance (the photo's level: `loss` tests).
+                let at = f64::from(st.mean[c]);
                 let w = weight(
                     LossKind::VarianceWeighted,
                     &st,
                     c,
                     opts.samples,
                     state.scale,
+                    at,
                 );
                 // LossKind::weight's floors: (1e-2 · pred)² and (1e-3 · scale)².
                 let floors = (1e-2 * mean).powi(2) + (1e-3 * state.scale).powi(2);
@@ -1429,7 +1436,10 @@ pub(crate) mod tests {
                     variance_dominated += 1;
                 }
                 // The other losses ignore the variance.
-                assert_eq!(weight(LossKind::L2, &st, c, opts.samples, state.scale), 1.0);
+                assert_eq!(
+                    weight(LossKind::L2, &st, c, opts.samples, state.scale, at),
+                    1.0
+                );
             }
         }
         assert!(

@@ -15,6 +15,16 @@
 //!   is taken as relative, `Var ∝ pred²`, so `w = 1 / (pred² + floor²)` — a relative ℓ2,
 //!   with a floor (`1e-3 s`) that keeps black pixels from dominating.
 //!
+//!   The layered phase takes the estimator's variance *at the photo's level*
+//!   ([`LossKind::weight_at_photo`]): its relative variance `Var(p̂)/p²` times the observed
+//!   value `y²`, i.e. the variance the rendered value would have were the prediction
+//!   right. At the solution (`p ≈ y`) this is the paper's weight. Away from it, the
+//!   variance of the prediction itself grows with the prediction, so a sharp spike that a
+//!   wrong start predicts (too thin a layer: straight-through transmission) would weight
+//!   itself down by `(y/p)²` and the fit would never remove it — measured on the
+//!   full-size layered leaf (`BENCHMARKS.md`), where it kept straight-through
+//!   transmission 2× too bright.
+//!
 //! Texture regularisers: total variation (the isotropic, smoothed form
 //! `Σ √(|∇x|² + ε²)`) and range losses (quadratic penalties outside physical bounds).
 
@@ -63,6 +73,24 @@ impl LossKind {
                 };
                 1.0 / (var + floor * floor)
             }
+        }
+    }
+}
+
+impl LossKind {
+    /// [`LossKind::weight`] with the prediction's variance taken at the photo's level:
+    /// for [`LossKind::VarianceWeighted`], `Var · (photo/pred)²` (the relative variance of
+    /// the estimate times the observed value squared) and the relative floor at `photo`;
+    /// the other losses as [`LossKind::weight`]. Predictions and photos below the floor
+    /// (`1e-3 s`) count as the floor, so a black prediction cannot inflate the variance.
+    pub fn weight_at_photo(self, pred: f64, variance: f64, photo: f64, scale: f64) -> f64 {
+        match self {
+            LossKind::VarianceWeighted => {
+                let floor = 1e-3 * scale.max(1e-12);
+                let (p, y) = (pred.max(floor), photo.max(floor));
+                self.weight(y, Some(variance * (y / p).powi(2)), scale)
+            }
+            _ => self.weight(pred, Some(variance), scale),
         }
     }
 }
@@ -183,5 +211,27 @@ mod tests {
         // Tone mapping: d/dx x/(x+s) at x = s is 1/(4s).
         let t = LossKind::ToneMapped.weight(2.0, None, 2.0);
         assert!((t - (1.0f64 / 8.0).powi(2)).abs() < 1e-12);
+    }
+    #[test]
+    fn the_variance_at_the_photos_level_does_not_let_a_spike_discount_itself() {
+        let vw = LossKind::VarianceWeighted;
+        // At the solution it is the prediction's own variance.
+        let (p, var) = (2.0, 0.5);
+        assert!((vw.weight_at_photo(p, var, p, 1.0) - vw.weight(p, Some(var), 1.0)).abs() < 1e-12);
+        // A spike predicted 4× too bright, its variance 16× the solution's (relative
+        // variance unchanged): weighted as the solution, not 16× less.
+        let at_y = vw.weight_at_photo(4.0 * p, 16.0 * var, p, 1.0);
+        assert!((at_y - vw.weight(p, Some(var), 1.0)).abs() < 1e-12);
+        assert!(at_y > 10.0 * vw.weight(4.0 * p, Some(16.0 * var), 1.0));
+        // The other losses are unchanged.
+        for k in [LossKind::L2, LossKind::ToneMapped] {
+            assert_eq!(
+                k.weight_at_photo(3.0, 1.0, 1.0, 1.0),
+                k.weight(3.0, Some(1.0), 1.0)
+            );
+        }
+        // A black prediction or photo stays finite.
+        assert!(vw.weight_at_photo(0.0, 0.0, 1.0, 1.0).is_finite());
+        assert!(vw.weight_at_photo(1.0, 0.1, 0.0, 1.0).is_finite());
     }
 }

@@ -329,10 +329,11 @@ pub fn sensitivity_layered(
                 for (gi, q) in [6, 7, 4, 5, 8].into_iter().enumerate() {
                     j[12 + gi] = f.d[q];
                 }
+                let y = f64::from(o.radiance[c]);
                 out.push(Row {
                     capture: o.capture,
-                    w: loss.weight(pred, Some(var1 / fit_samples), scale),
-                    y: f64::from(o.radiance[c]),
+                    w: loss.weight_at_photo(pred, var1 / fit_samples, y, scale),
+                    y,
                     j,
                 });
             }

@@ -11,7 +11,10 @@
 //! gives `roughness_back` 0.076 (truth 0.45), the layered phase then ends at 0.063 with
 //! held-out errors of 100–490 %, while from the geometry phase's coarse globals (0.36)
 //! the same phase converges to 0.49 (`BENCHMARKS.md`, "Why the layered phase keeps the
-//! bad α_back").
+//! bad α_back"). (That was measured before the variance-weighted loss took the variance
+//! at the photo's level, `loss::LossKind::weight_at_photo`, which no longer lets a spike
+//! discount itself; the tone-mapped loss still does, and a start of spikes is still a
+//! worse start.)
 //!
 //! **The rule.** For each candidate globals (the basic fit's own first), the basic
 //! albedos are re-solved in closed form at those globals (the model is linear in them),

@@ -487,8 +487,8 @@ pub fn run(args: Args) -> Result<()> {
                 None => {
                     // Albedo mapping of the basic fit, or of the basic model at the
                     // geometry phase's coarse globals if that start's layered predictions
-                    // miss the photos less (`fit::start`: the balanced losses cannot see
-                    // a start's spikes).
+                    // miss the photos less (`fit::start`: scored by the plain relative
+                    // error, in which a start's spikes count in full).
                     let bfit = pipeline::basic_fit_of(&basic, &obs).map_err(fit_err)?;
                     let alternatives: Vec<BasicGlobals> = ck.coarse_globals.into_iter().collect();
                     let bopts = BasicFitOptions {

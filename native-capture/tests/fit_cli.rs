@@ -5,32 +5,42 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use lamina_core::bundle::io;
+use std::path::Path;
 
 mod common;
 
 use common::{fails_with_one_line, ok, simulate_small_leaf};
+
+/// `lamina fit` of `dir`'s small bundle (`simulate_small_leaf`) into `dir/fit.laminamat`
+/// at 24 texels with 4-spp held-out renders, under `model` and `iterations`.
+fn small_fit_args(dir: &Path, model: &str, iterations: &str) -> Vec<String> {
+    let d = |name: &str| dir.join(name).to_string_lossy().into_owned();
+    [
+        "fit",
+        &d("leaf.lamina"),
+        "--out",
+        &d("fit.laminamat"),
+        "--model",
+        model,
+        "--resolution",
+        "24",
+        "--iterations",
+        iterations,
+        "--holdout-spp",
+        "4",
+    ]
+    .map(String::from)
+    .to_vec()
+}
 
 #[test]
 fn fit_a_small_basic_bundle_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
     simulate_small_leaf(dir.path(), "4", "f3,b1");
-    let fit_args = [
-        "fit",
-        &d("leaf.lamina"),
-        "--out",
-        &d("fit.laminamat"),
-        "--model",
-        "basic",
-        "--resolution",
-        "24",
-        "--iterations",
-        "geometry=30,basic=15",
-        "--holdout-spp",
-        "4",
-        "--truth",
-        &d("truth.laminamat"),
-    ];
+    let mut owned = small_fit_args(dir.path(), "basic", "geometry=30,basic=15");
+    owned.extend(["--truth".to_string(), d("truth.laminamat")]);
+    let fit_args: Vec<&str> = owned.iter().map(String::as_str).collect();
     ok(&fit_args);
     let m = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(m.model, lamina_core::material::ModelKind::Basic);
@@ -97,20 +107,8 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
     simulate_small_leaf(dir.path(), "4", "f3");
-    let fit_args = [
-        "fit",
-        &d("leaf.lamina"),
-        "--out",
-        &d("fit.laminamat"),
-        "--model",
-        "layered",
-        "--resolution",
-        "24",
-        "--iterations",
-        "geometry=30,basic=15,layered=4",
-        "--holdout-spp",
-        "4",
-    ];
+    let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=15,layered=4");
+    let fit_args: Vec<&str> = owned.iter().map(String::as_str).collect();
     let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
     assert!(err.contains("(chosen)"), "{err}");
     let m = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();

@@ -30,6 +30,10 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The variance-weighted loss's absolute floor, relative to the brightness scale: values
+/// below `ABSOLUTE_FLOOR · scale` weigh as that.
+const ABSOLUTE_FLOOR: f64 = 1e-3;
+
 /// Which photometric loss a phase minimises.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -66,7 +70,7 @@ impl LossKind {
                 s * s / (p + s).powi(4)
             }
             LossKind::VarianceWeighted => {
-                let floor = 1e-3 * s;
+                let floor = ABSOLUTE_FLOOR * s;
                 let var = match variance {
                     Some(v) => v.max(0.0) + (1e-2 * pred).powi(2),
                     None => pred * pred,
@@ -75,18 +79,16 @@ impl LossKind {
             }
         }
     }
-}
 
-impl LossKind {
     /// [`LossKind::weight`] with the prediction's variance taken at the photo's level:
     /// for [`LossKind::VarianceWeighted`], `Var · (photo/pred)²` (the relative variance of
     /// the estimate times the observed value squared) and the relative floor at `photo`;
     /// the other losses as [`LossKind::weight`]. Predictions and photos below the floor
-    /// (`1e-3 s`) count as the floor, so a black prediction cannot inflate the variance.
+    /// (`ABSOLUTE_FLOOR · s`) count as the floor, so a black prediction cannot inflate the variance.
     pub fn weight_at_photo(self, pred: f64, variance: f64, photo: f64, scale: f64) -> f64 {
         match self {
             LossKind::VarianceWeighted => {
-                let floor = 1e-3 * scale.max(1e-12);
+                let floor = ABSOLUTE_FLOOR * scale.max(1e-12);
                 let (p, y) = (pred.max(floor), photo.max(floor));
                 self.weight(y, Some(variance * (y / p).powi(2)), scale)
             }

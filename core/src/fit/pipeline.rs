@@ -530,7 +530,6 @@ pub struct HoldoutError {
     /// Per pixel `|render − photo|` (mean over channels) relative to the mean photo
     /// value inside the mask; 0 outside it.
     pub error_map: FloatImage,
-    pub render: RgbImage,
 }
 
 /// Render every held-out capture of `bundle` with `material` (image space, `model.md`'s
@@ -581,7 +580,6 @@ pub fn holdout_errors(
                 relative_rmse: e.relative_rmse,
                 relative_rmse_converged: e.relative_rmse_converged,
                 error_map: e.error_map,
-                render: a.images[n].clone(),
             });
         }
     }

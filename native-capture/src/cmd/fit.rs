@@ -594,15 +594,8 @@ pub fn run(args: Args) -> Result<()> {
             100.0 * e.relative_rmse_converged
         );
     }
-    let mean_of = |f: fn(&pipeline::HoldoutError) -> f64| {
-        if hold.is_empty() {
-            serde_json::Value::Null
-        } else {
-            json!(hold.iter().map(f).sum::<f64>() / hold.len() as f64)
-        }
-    };
-    let holdout_rmse = mean_of(|e| e.relative_rmse);
-    let holdout_rmse_converged = mean_of(|e| e.relative_rmse_converged);
+    let holdout_rmse = mean_of(&hold, |e| e.relative_rmse);
+    let holdout_rmse_converged = mean_of(&hold, |e| e.relative_rmse_converged);
     // With a ground truth, the floor these photos set: the truth's own converged error.
     let truth_holdout = match &truth {
         Some(t) if !hold.is_empty() => {
@@ -611,11 +604,10 @@ pub fn run(args: Args) -> Result<()> {
                 .iter()
                 .map(|e| json!({"camera": e.camera, "light": e.light, "relative_rmse_converged": e.relative_rmse_converged}))
                 .collect();
-            let mean = floor.iter().map(|e| e.relative_rmse_converged).sum::<f64>()
-                / floor.len().max(1) as f64;
+            let mean = mean_of(&floor, |e| e.relative_rmse_converged);
             eprintln!(
                 "held out, the truth itself: {:.2} % converged (the photos' noise)",
-                100.0 * mean
+                100.0 * mean.as_f64().unwrap_or(f64::NAN)
             );
             json!({"holdout": per, "holdout_rmse_converged": mean})
         }
@@ -665,6 +657,18 @@ pub fn run(args: Args) -> Result<()> {
         report.display()
     );
     Ok(())
+}
+
+/// The mean of `f` over held-out errors (JSON; null when there are none).
+fn mean_of(
+    errors: &[pipeline::HoldoutError],
+    f: fn(&pipeline::HoldoutError) -> f64,
+) -> serde_json::Value {
+    if errors.is_empty() {
+        serde_json::Value::Null
+    } else {
+        json!(errors.iter().map(f).sum::<f64>() / errors.len() as f64)
+    }
 }
 
 /// Relative RMSE of each texture against a ground truth of the same model and size,

@@ -238,18 +238,35 @@ impl Camera for AravisCamera {
         while let Some(b) = self.stream.try_pop_buffer() {
             self.stream.push_buffer(b);
         }
+        // One can still arrive after that drain (filled before the trigger, delivered
+        // late under load): Aravis stamps each buffer with the host's wall clock when it
+        // arrives (`system_timestamp`, CLOCK_REALTIME like `SystemTime`), so a frame
+        // stamped before the trigger went out was exposed with an earlier setting and is
+        // put back. Aravis's stamps have microsecond resolution, hence the slack; a stamp
+        // of 0, or one on another clock (over an hour off), is no evidence: accepted.
+        let trigger_ns = wall_clock_ns();
         self.cam
             .software_trigger()
             .map_err(gerr("software trigger failed (disconnected?)", &id))?;
-        let buf = self
-            .stream
-            .timeout_pop_buffer(timeout.as_micros() as u64)
-            .ok_or_else(|| {
-                anyhow!(
-                    "camera {id}: no frame within {} ms of the trigger (disconnected, or the trigger not wired?)",
-                    timeout.as_millis()
-                )
-            })?;
+        let deadline = std::time::Instant::now() + timeout;
+        let buf = loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let buf = self
+                .stream
+                .timeout_pop_buffer(left.as_micros() as u64)
+                .ok_or_else(|| {
+                    anyhow!(
+                        "camera {id}: no frame within {} ms of the trigger (disconnected, or the trigger not wired?)",
+                        timeout.as_millis()
+                    )
+                })?;
+            let stamp_ns = buf.system_timestamp();
+            if is_before_trigger(stamp_ns, trigger_ns) {
+                self.stream.push_buffer(buf);
+                continue;
+            }
+            break buf;
+        };
         let status = buf.status();
         if status != aravis::BufferStatus::Success {
             self.stream.push_buffer(buf);
@@ -275,6 +292,21 @@ impl Camera for AravisCamera {
             timestamp_ns,
         })
     }
+}
+
+/// Whether a buffer's host stamp shows it arrived before the trigger went out.
+fn is_before_trigger(stamp_ns: u64, trigger_ns: u64) -> bool {
+    const SLACK_NS: u64 = 1_000;
+    const OTHER_CLOCK_NS: u64 = 3_600 * 1_000_000_000;
+    stamp_ns != 0 && stamp_ns + SLACK_NS < trigger_ns && trigger_ns - stamp_ns < OTHER_CLOCK_NS
+}
+
+/// Nanoseconds since the Unix epoch on the host's wall clock (0 if it reads before 1970).
+fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 impl Drop for AravisCamera {
@@ -377,6 +409,26 @@ pub mod tests {
             .unwrap()
             .to_string();
         assert!(err.contains("not offered"), "{err}");
+    }
+
+    #[test]
+    fn only_a_frame_stamped_before_the_trigger_is_stale() {
+        let t = 1_800_000_000_000_000_000; // 2027, in ns
+        assert!(is_before_trigger(t - 5_000_000, t)); // 5 ms before: an earlier frame
+        assert!(!is_before_trigger(t + 5_000_000, t)); // after: ours
+        assert!(!is_before_trigger(t - 500, t)); // within the stamps' microsecond
+        assert!(!is_before_trigger(0, t)); // the transport stamps nothing
+        assert!(!is_before_trigger(12_345_678_901, t)); // another clock (e.g. monotonic)
+                                                        // The fake camera's stamps are on the wall clock: a normal grab is accepted.
+        let _g = aravis_lock();
+        let mut cam = AravisCamera::open("fake:LAMINA04", &CameraConfig::default()).unwrap();
+        let before = wall_clock_ns();
+        let frame = cam.grab(Duration::from_secs(3)).unwrap();
+        assert!(
+            frame.timestamp_ns + 1_000 >= before,
+            "{} {before}",
+            frame.timestamp_ns
+        );
     }
 
     #[test]

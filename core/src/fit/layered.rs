@@ -55,7 +55,23 @@
 //! Total variation (isotropic, smoothed: [`super::loss::total_variation`]) on each texture channel —
 //! the albedos and the *log* thicknesses (thickness varies over decades) — couples
 //! neighbouring texels, with weight `tv_weight / texels` so that it does not grow with
-//! the resolution.
+//! the resolution (off by default).
+//!
+//! ## The layers' thickness ratio
+//! The photos pin a texel's *total* optical depth far better than its division between
+//! the two layers: front reflection, back reflection and transmission change little when
+//! depth moves from one layer to the other with the front albedo following. Measured on
+//! the 256-spp layered leaf with the true shape and globals (`BENCHMARKS.md`), the fitted
+//! front and back thicknesses miss by 15 / 19 % with their errors anti-correlated (−0.75)
+//! while their sum misses by 6.8 %, and Adam, given the same loss in coordinates along that
+//! direction, only random-walks further along it. So the one direction gets a prior:
+//! total variation of `ln(τ_f / τ_b)` per channel, weight `split_tv_weight / texels`
+//! (default 0.003) — the layers of a leaf (palisade and spongy mesophyll) or a sheet thicken
+//! and thin together (veins, the felt's local mass), so their ratio varies slowly across
+//! the surface while the total does not need to. Its gradient moves `ln τ_f` and
+//! `ln τ_b` by opposite amounts, leaving the total, and everything the photos pin, to the
+//! data. On that bundle it brings the thicknesses to 9.4 / 11.3 % (true shape and globals)
+//! and 14.7 / 14.9 % in the whole pipeline (18.0 / 18.2 % without), the loss unchanged.
 
 use super::adam::Adam;
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
@@ -93,6 +109,10 @@ pub struct LayeredFitOptions {
     pub loss: LossKind,
     /// Weight of the total variation of the textures (0: none).
     pub tv_weight: f64,
+    /// Weight of the total variation of the layers' thickness ratio `ln(τ_f / τ_b)` per
+    /// channel (0: none): the direction the photos hardly pin (module doc).
+    #[serde(default = "default_split_tv_weight")]
+    pub split_tv_weight: f64,
     /// Whether the globals are fitted.
     pub fit_globals: bool,
     /// Fraction of texels per step whose paths carry the globals' derivatives.
@@ -118,6 +138,7 @@ impl Default for LayeredFitOptions {
             lr_final: 0.1,
             loss: LossKind::VarianceWeighted,
             tv_weight: 0.0,
+            split_tv_weight: default_split_tv_weight(),
             fit_globals: true,
             globals_fraction: 0.1,
             variance_samples: 8,
@@ -126,6 +147,10 @@ impl Default for LayeredFitOptions {
             seed: 1,
         }
     }
+}
+
+fn default_split_tv_weight() -> f64 {
+    0.003
 }
 
 impl LayeredFitOptions {
@@ -793,7 +818,9 @@ fn globals_gradient(
 /// thicknesses), of the texels `texels` (grid indices) with parameters `tex` and of the
 /// `halo` texels (another tile's, fixed here); its value counts only the terms `texels`
 /// own, its gradient (added into `ga`, `gt`, unconstrained) is that of every term.
-/// `lambda` is `tv_weight` over the whole fit's texel count.
+/// `lambda` is `tv_weight` over the whole fit's texel count, `lambda_split` the same for
+/// `split_tv_weight` (the layers' log thickness ratio per channel); a zero weight skips
+/// its terms.
 #[allow(clippy::too_many_arguments)]
 fn tv_terms(
     width: usize,
@@ -801,7 +828,7 @@ fn tv_terms(
     texels: &[u32],
     tex: &[TexelParams],
     halo: (&[u32], &[TexelParams]),
-    lambda: f64,
+    (lambda, lambda_split): (f64, f64),
     ga: &mut [f64],
     gt: &mut [f64],
 ) -> f64 {
@@ -819,14 +846,21 @@ fn tv_terms(
     let mut tv = 0.0;
     let mut vals = vec![0.0; w * h];
     let mut grid = vec![0.0; w * h];
-    for q in 0..12 {
-        // q < 6: albedo (front RGB, back RGB) in value; else log thickness.
+    for q in 0..15 {
+        // q < 6: albedo (front RGB, back RGB) in value; q < 12: log thickness; else the
+        // log thickness ratio of the layers, channel q − 12.
         let (layer, c) = ((q % 6) / 3, q % 3);
+        let weight = if q < 12 { lambda } else { lambda_split };
+        if weight <= 0.0 {
+            continue;
+        }
         let value = |p: &TexelParams| {
             if q < 6 {
                 p[layer][c]
-            } else {
+            } else if q < 12 {
                 p[2 + layer][c].ln()
+            } else {
+                p[2][c].ln() - p[3][c].ln()
             }
         };
         for (k, &t) in texels.iter().enumerate() {
@@ -836,14 +870,17 @@ fn tv_terms(
             vals[t as usize] = value(p);
         }
         grid.iter_mut().for_each(|x| *x = 0.0);
-        tv += total_variation_owned(&vals, w, h, &active, owned, lambda, 1e-3, &mut grid);
+        tv += total_variation_owned(&vals, w, h, &active, owned, weight, 1e-3, &mut grid);
         for (k, &t) in texels.iter().enumerate() {
             let d = grid[t as usize];
             let i = 6 * k + 3 * layer + c;
             if q < 6 {
                 ga[i] += d * albedo_slope(tex[k][layer][c]);
-            } else {
+            } else if q < 12 {
                 gt[i] += d;
+            } else {
+                gt[6 * k + c] += d;
+                gt[6 * k + 3 + c] -= d;
             }
         }
     }
@@ -873,15 +910,14 @@ fn evaluate(
     }
     let gg = globals_gradient(glob, &g, norm, opts);
     let mut tv = 0.0;
-    if opts.tv_weight > 0.0 {
-        let lambda = opts.tv_weight / n as f64;
+    if opts.tv_weight > 0.0 || opts.split_tv_weight > 0.0 {
         tv = tv_terms(
             obs.width,
             obs.height,
             &obs.texels,
             &tex,
             (&[], &[]),
-            lambda,
+            (opts.tv_weight / n as f64, opts.split_tv_weight / n as f64),
             &mut ga,
             &mut gt,
         );
@@ -1211,6 +1247,7 @@ pub(crate) mod tests {
             obs_per_texel: 3,
             globals_fraction: 1.0,
             tv_weight: 0.05,
+            split_tv_weight: 0.05,
             ..Default::default()
         };
         let state = start(&o, &init, &opts, &Silent).unwrap();
@@ -1478,6 +1515,33 @@ pub(crate) mod tests {
         // So are impossible settings.
         let bad = LayeredFitOptions { samples: 1, ..opts };
         assert!(start(&o, &init, &bad, &Silent).is_err());
+    }
+
+    #[test]
+    fn the_thickness_ratio_prior_moves_only_the_ratio() {
+        // A 3×1 strip: the total thickness varies, the ratio is constant, so the ratio's
+        // TV is (nearly, its smoothing) zero; then one texel's ratio is off.
+        let texel = |tf: f64, tb: f64| [[0.5; 3], [0.7; 3], [tf; 3], [tb; 3]];
+        let texels = [0u32, 1, 2];
+        let run = |tex: &[TexelParams]| {
+            let (mut ga, mut gt) = (vec![0.0; 18], vec![0.0; 18]);
+            let tv = tv_terms(3, 1, &texels, tex, (&[], &[]), (0.0, 1.0), &mut ga, &mut gt);
+            (tv, ga, gt)
+        };
+        let (tv, ga, gt) = run(&[texel(1.0, 2.0), texel(3.0, 6.0), texel(0.5, 1.0)]);
+        assert!(tv.abs() < 1e-2, "{tv}");
+        assert!(ga.iter().chain(&gt).all(|g| g.abs() < 1e-6));
+        let (tv, ga, gt) = run(&[texel(1.0, 2.0), texel(6.0, 3.0), texel(0.5, 1.0)]);
+        assert!(tv > 1.0, "{tv}");
+        assert!(ga.iter().all(|&g| g == 0.0)); // the albedos are not touched
+        for k in 0..3 {
+            for c in 0..3 {
+                let (f, b) = (gt[6 * k + c], gt[6 * k + 3 + c]);
+                assert!((f + b).abs() < 1e-12, "the total moves: {f} {b}");
+            }
+        }
+        // Descending it lowers the middle texel's ratio (τ_f / τ_b = 2, the others ½).
+        assert!(gt[6] > 0.0 && gt[9] < 0.0, "{gt:?}");
     }
 
     #[test]

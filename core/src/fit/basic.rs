@@ -148,8 +148,7 @@ fn solve(
 
 /// The loss weights of a texel's observations for predictions `pred`.
 fn weights_for(loss: LossKind, pred: impl Iterator<Item = [f64; 3]>, scale: f64) -> Vec<[f64; 3]> {
-    pred.map(|p| p.map(|v| loss.weight(v, None, scale)))
-        .collect()
+    pred.map(|p| p.map(|v| loss.weight(v, scale))).collect()
 }
 
 /// One texel at the current globals: its albedos, weighted loss, `Σ w obs²` and the loss's

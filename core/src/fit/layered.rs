@@ -34,8 +34,8 @@
 //! for [`LossKind::VarianceWeighted`] `w = 1/Var` with `Var = Var₁(p̂)/samples` the
 //! Monte Carlo variance of the rendered value with this phase's samples per observation,
 //! taken at the photo's level `y` (`Var · (y/p̂)²`, [`LossKind::weight_at_photo`]: a
-//! mispredicted spike cannot weight itself away), plus [`LossKind::weight`]'s small
-//! relative and absolute floors; the table's values, not this step's paths, set the
+//! mispredicted spike cannot weight itself away), plus its small relative and absolute
+//! floors; the table's values, not this step's paths, set the
 //! weight, so the weight is independent of the residual.
 //! The table is not part of the checkpoint; a resumed run re-measures it.
 //!
@@ -154,6 +154,13 @@ fn default_split_tv_weight() -> f64 {
 }
 
 impl LayeredFitOptions {
+    /// `(tv_weight, split_tv_weight)` over the fit's `texels` observed texels (so the
+    /// terms do not grow with the resolution); none when both are off.
+    fn tv_lambdas(&self, texels: usize) -> Option<(f64, f64)> {
+        let per_texel = 1.0 / texels.max(1) as f64;
+        (self.tv_weight > 0.0 || self.split_tv_weight > 0.0)
+            .then_some((self.tv_weight * per_texel, self.split_tv_weight * per_texel))
+    }
     fn walk(&self) -> WalkConfig {
         WalkConfig {
             estimator: Estimator::Preintegrated,
@@ -818,9 +825,8 @@ fn globals_gradient(
 /// thicknesses), of the texels `texels` (grid indices) with parameters `tex` and of the
 /// `halo` texels (another tile's, fixed here); its value counts only the terms `texels`
 /// own, its gradient (added into `ga`, `gt`, unconstrained) is that of every term.
-/// `lambda` is `tv_weight` over the whole fit's texel count, `lambda_split` the same for
-/// `split_tv_weight` (the layers' log thickness ratio per channel); a zero weight skips
-/// its terms.
+/// `(lambda, lambda_split)` are [`LayeredFitOptions::tv_lambdas`] (the textures' and the
+/// layers' log thickness ratio per channel); a zero weight skips its terms.
 #[allow(clippy::too_many_arguments)]
 fn tv_terms(
     width: usize,
@@ -910,14 +916,14 @@ fn evaluate(
     }
     let gg = globals_gradient(glob, &g, norm, opts);
     let mut tv = 0.0;
-    if opts.tv_weight > 0.0 || opts.split_tv_weight > 0.0 {
+    if let Some(lambdas) = opts.tv_lambdas(n) {
         tv = tv_terms(
             obs.width,
             obs.height,
             &obs.texels,
             &tex,
             (&[], &[]),
-            (opts.tv_weight / n as f64, opts.split_tv_weight / n as f64),
+            lambdas,
             &mut ga,
             &mut gt,
         );

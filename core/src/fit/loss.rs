@@ -58,10 +58,10 @@ impl LossKind {
         }
     }
 
-    /// The weight of a residual whose prediction is `pred`, with `variance` the
-    /// prediction's Monte Carlo variance where known (`None`: exact), and `scale` the
-    /// median observed radiance.
-    pub fn weight(self, pred: f64, variance: Option<f64>, scale: f64) -> f64 {
+    /// The weight of a residual whose prediction `pred` is exact (no Monte Carlo noise of
+    /// its own), `scale` the median observed radiance. For [`LossKind::VarianceWeighted`]
+    /// the noise is taken as relative, `Var ∝ pred²`.
+    pub fn weight(self, pred: f64, scale: f64) -> f64 {
         let s = scale.max(1e-12);
         match self {
             LossKind::L2 => 1.0,
@@ -71,28 +71,28 @@ impl LossKind {
             }
             LossKind::VarianceWeighted => {
                 let floor = ABSOLUTE_FLOOR * s;
-                let var = match variance {
-                    Some(v) => v.max(0.0) + (1e-2 * pred).powi(2),
-                    None => pred * pred,
-                };
-                1.0 / (var + floor * floor)
+                1.0 / (pred * pred + floor * floor)
             }
         }
     }
 
-    /// [`LossKind::weight`] with the prediction's variance taken at the photo's level:
-    /// for [`LossKind::VarianceWeighted`], `Var · (photo/pred)²` (the relative variance of
-    /// the estimate times the observed value squared) and the relative floor at `photo`;
-    /// the other losses as [`LossKind::weight`]. Predictions and photos below the floor
-    /// (`ABSOLUTE_FLOOR · s`) count as the floor, so a black prediction cannot inflate the variance.
+    /// The weight of a residual whose prediction `pred` is a Monte Carlo estimate of
+    /// variance `variance`, against the photo value `photo`. For
+    /// [`LossKind::VarianceWeighted`] the variance is taken at the photo's level,
+    /// `Var · (photo/pred)²` (the relative variance of the estimate times the observed
+    /// value squared), plus a relative floor `(1e-2 · photo)²` and the absolute floor;
+    /// predictions and photos below the absolute floor (`ABSOLUTE_FLOOR · scale`) count as
+    /// the floor, so a black prediction cannot inflate the variance. The other losses
+    /// ignore the variance ([`LossKind::weight`]).
     pub fn weight_at_photo(self, pred: f64, variance: f64, photo: f64, scale: f64) -> f64 {
         match self {
             LossKind::VarianceWeighted => {
                 let floor = ABSOLUTE_FLOOR * scale.max(1e-12);
                 let (p, y) = (pred.max(floor), photo.max(floor));
-                self.weight(y, Some(variance * (y / p).powi(2)), scale)
+                let var = (variance * (y / p).powi(2)).max(0.0) + (1e-2 * y).powi(2);
+                1.0 / (var + floor * floor)
             }
-            _ => self.weight(pred, Some(variance), scale),
+            _ => self.weight(pred, scale),
         }
     }
 }
@@ -205,32 +205,31 @@ mod tests {
 
     #[test]
     fn weights_follow_their_definitions() {
-        assert_eq!(LossKind::L2.weight(5.0, None, 1.0), 1.0);
+        assert_eq!(LossKind::L2.weight(5.0, 1.0), 1.0);
         // Relative: doubling the prediction quarters the weight (far above the floor).
-        let a = LossKind::VarianceWeighted.weight(1.0, None, 1.0);
-        let b = LossKind::VarianceWeighted.weight(2.0, None, 1.0);
+        let a = LossKind::VarianceWeighted.weight(1.0, 1.0);
+        let b = LossKind::VarianceWeighted.weight(2.0, 1.0);
         assert!((a / b - 4.0).abs() < 1e-3);
         // Tone mapping: d/dx x/(x+s) at x = s is 1/(4s).
-        let t = LossKind::ToneMapped.weight(2.0, None, 2.0);
+        let t = LossKind::ToneMapped.weight(2.0, 2.0);
         assert!((t - (1.0f64 / 8.0).powi(2)).abs() < 1e-12);
     }
     #[test]
     fn the_variance_at_the_photos_level_does_not_let_a_spike_discount_itself() {
         let vw = LossKind::VarianceWeighted;
-        // At the solution it is the prediction's own variance.
+        // Inverse of the variance plus the relative and absolute floors, at `y`.
+        let inverse = |var: f64, y: f64| 1.0 / (var + (1e-2 * y).powi(2) + ABSOLUTE_FLOOR.powi(2));
+        // At the solution it is the inverse of the prediction's own variance.
         let (p, var) = (2.0, 0.5);
-        assert!((vw.weight_at_photo(p, var, p, 1.0) - vw.weight(p, Some(var), 1.0)).abs() < 1e-12);
+        assert!((vw.weight_at_photo(p, var, p, 1.0) - inverse(var, p)).abs() < 1e-12);
         // A spike predicted 4× too bright, its variance 16× the solution's (relative
-        // variance unchanged): weighted as the solution, not 16× less.
+        // variance unchanged): weighted as the solution, not as its own 16× variance.
         let at_y = vw.weight_at_photo(4.0 * p, 16.0 * var, p, 1.0);
-        assert!((at_y - vw.weight(p, Some(var), 1.0)).abs() < 1e-12);
-        assert!(at_y > 10.0 * vw.weight(4.0 * p, Some(16.0 * var), 1.0));
-        // The other losses are unchanged.
+        assert!((at_y - inverse(var, p)).abs() < 1e-12);
+        assert!(at_y > 10.0 * inverse(16.0 * var, 4.0 * p));
+        // The other losses ignore the variance.
         for k in [LossKind::L2, LossKind::ToneMapped] {
-            assert_eq!(
-                k.weight_at_photo(3.0, 1.0, 1.0, 1.0),
-                k.weight(3.0, Some(1.0), 1.0)
-            );
+            assert_eq!(k.weight_at_photo(3.0, 1.0, 1.0, 1.0), k.weight(3.0, 1.0));
         }
         // A black prediction or photo stays finite.
         assert!(vw.weight_at_photo(0.0, 0.0, 1.0, 1.0).is_finite());

@@ -431,7 +431,7 @@ fn loss_and_gradient<'v>(
         // read noise, so dark pixels do not dominate a relative loss.
         let weights: Vec<[f64; 3]> = terms
             .iter()
-            .map(|o| o.y.map(|r| loss.weight(r.max(0.02 * scale), None, scale)))
+            .map(|o| o.y.map(|r| loss.weight(r.max(0.02 * scale), scale)))
             .collect();
         let coef: Vec<(usize, [f64; 3], [f64; 3])> =
             terms.iter().map(|o| (o.lobe, o.b, o.a)).collect();

@@ -231,7 +231,7 @@ pub fn sensitivity_basic(
                 j[9..12].copy_from_slice(&f.d);
                 rows.push(Row {
                     capture: o.capture,
-                    w: loss.weight(f.v, None, scale),
+                    w: loss.weight(f.v, scale),
                     y: f64::from(o.radiance[c]),
                     j,
                 });

@@ -418,17 +418,24 @@ pub mod tests {
         assert!(!is_before_trigger(t + 5_000_000, t)); // after: ours
         assert!(!is_before_trigger(t - 500, t)); // within the stamps' microsecond
         assert!(!is_before_trigger(0, t)); // the transport stamps nothing
-        assert!(!is_before_trigger(12_345_678_901, t)); // another clock (e.g. monotonic)
-                                                        // The fake camera's stamps are on the wall clock: a normal grab is accepted.
+                                           // Another clock (e.g. monotonic):
+        assert!(!is_before_trigger(12_345_678_901, t));
+        // On Aravis's fake camera: a frame of an earlier trigger carries a host stamp on the
+        // wall clock, which the rule tells stale against a later trigger (a stamp on
+        // another clock would be accepted, and the rule would protect nothing); a grab
+        // after it still gets its own frame.
         let _g = aravis_lock();
         let mut cam = AravisCamera::open("fake:LAMINA04", &CameraConfig::default()).unwrap();
-        let before = wall_clock_ns();
-        let frame = cam.grab(Duration::from_secs(3)).unwrap();
-        assert!(
-            frame.timestamp_ns + 1_000 >= before,
-            "{} {before}",
-            frame.timestamp_ns
-        );
+        cam.cam.software_trigger().unwrap();
+        let stray = cam
+            .stream
+            .timeout_pop_buffer(3_000_000)
+            .expect("the stray frame");
+        let stamp_ns = stray.system_timestamp();
+        cam.stream.push_buffer(stray);
+        std::thread::sleep(Duration::from_millis(2));
+        assert!(is_before_trigger(stamp_ns, wall_clock_ns()), "{stamp_ns}");
+        cam.grab(Duration::from_secs(3)).unwrap();
     }
 
     #[test]

@@ -605,10 +605,12 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|e| json!({"camera": e.camera, "light": e.light, "relative_rmse_converged": e.relative_rmse_converged}))
                 .collect();
             let mean = mean_of(&floor, |e| e.relative_rmse_converged);
-            eprintln!(
-                "held out, the truth itself: {:.2} % converged (the photos' noise)",
-                100.0 * mean.as_f64().unwrap_or(f64::NAN)
-            );
+            if let Some(m) = mean {
+                eprintln!(
+                    "held out, the truth itself: {:.2} % converged (the photos' noise)",
+                    100.0 * m
+                );
+            }
             json!({"holdout": per, "holdout_rmse_converged": mean})
         }
         _ => serde_json::Value::Null,
@@ -659,16 +661,12 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// The mean of `f` over held-out errors (JSON; null when there are none).
+/// The mean of `f` over held-out errors (none when there are none: null in JSON).
 fn mean_of(
     errors: &[pipeline::HoldoutError],
     f: fn(&pipeline::HoldoutError) -> f64,
-) -> serde_json::Value {
-    if errors.is_empty() {
-        serde_json::Value::Null
-    } else {
-        json!(errors.iter().map(f).sum::<f64>() / errors.len() as f64)
-    }
+) -> Option<f64> {
+    (!errors.is_empty()).then(|| errors.iter().map(f).sum::<f64>() / errors.len() as f64)
 }
 
 /// Relative RMSE of each texture against a ground truth of the same model and size,

@@ -202,7 +202,7 @@ impl TileFit {
         }
         let n = out.len();
         let (mut ga, mut gt) = (vec![0.0; 6 * n], vec![0.0; 6 * n]);
-        if opts.tv_weight > 0.0 || opts.split_tv_weight > 0.0 {
+        if let Some(lambdas) = opts.tv_lambdas(req.total_texels) {
             let a: Vec<f64> = req
                 .halo
                 .theta
@@ -216,14 +216,13 @@ impl TileFit {
                 .flat_map(|t| t[6..].to_vec())
                 .collect();
             let halo_tex = texels_of(&a, &b);
-            let per_texel = 1.0 / req.total_texels.max(1) as f64;
             p.tv = tv_terms(
                 obs.width,
                 obs.height,
                 &obs.texels,
                 &tex,
                 (&req.halo.texels, &halo_tex),
-                (opts.tv_weight * per_texel, opts.split_tv_weight * per_texel),
+                lambdas,
                 &mut ga,
                 &mut gt,
             );

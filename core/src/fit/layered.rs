@@ -1467,7 +1467,7 @@ pub(crate) mod tests {
                     state.scale,
                     at,
                 );
-                // LossKind::weight's floors: (1e-2 · pred)² and (1e-3 · scale)².
+                // LossKind::weight_at_photo's floors: (1e-2 · photo)² and (1e-3 · scale)² (here the photo is the table's mean).
                 let floors = (1e-2 * mean).powi(2) + (1e-3 * state.scale).powi(2);
                 let ratio = w * (var + floors);
                 assert!(

@@ -138,6 +138,38 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     assert!(err.contains("layered: resuming"), "{err}");
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.fit["phases"][2]["start"], *start);
+    // Other layered settings redo the layered phase alone: the geometry and the basic
+    // model come from the checkpoint.
+    let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=15,layered=6");
+    let more: Vec<&str> = owned.iter().map(String::as_str).collect();
+    let err = String::from_utf8_lossy(&ok(&more).stderr).into_owned();
+    let redone = |phase: &str| err.lines().any(|l| l.starts_with(phase));
+    assert!(err.contains("layered settings changed"), "{err}");
+    assert!(!redone("geometry:") && !redone("basic:"), "{err}");
+    assert!(
+        err.contains("(chosen)") && !err.contains("layered: resuming"),
+        "{err}"
+    );
+    let six = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
+    let phases = six.fit["phases"].as_array().unwrap();
+    let names: Vec<&str> = phases
+        .iter()
+        .map(|p| p["phase"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["geometry", "basic", "layered"]);
+    assert_eq!(phases[2]["iterations"].as_u64(), Some(6));
+    assert_eq!(phases[2]["losses"].as_array().unwrap().len(), 6);
+    assert_eq!(phases[1], m.fit["phases"][1]);
+    // Other basic settings redo the basic and the layered phases, not the geometry.
+    let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=16,layered=6");
+    let other: Vec<&str> = owned.iter().map(String::as_str).collect();
+    let err = String::from_utf8_lossy(&ok(&other).stderr).into_owned();
+    let redone = |phase: &str| err.lines().any(|l| l.starts_with(phase));
+    assert!(err.contains("basic settings changed"), "{err}");
+    assert!(
+        !redone("geometry:") && redone("basic:") && redone("layered:"),
+        "{err}"
+    );
     assert_eq!(again.textures, m.textures);
     ok(&["validate", &d("fit.laminamat")]);
 }

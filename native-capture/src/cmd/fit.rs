@@ -2,9 +2,11 @@
 //! geometry (Sec. 6.1), the basic model (Sec. 6), albedo mapping and the layered model
 //! (Sec. 5.5, 6) — then validation on the held-out captures (Sec. 7, Fig. 10).
 //!
-//! Each phase's result is checkpointed in `<MATERIAL>.checkpoint/` as it completes; a
-//! rerun with the same bundle and settings resumes after the last completed phase
-//! (`--restart` starts over). Pictures (height maps, edge points, loss curves, held-out
+//! Each phase's result is checkpointed in `<MATERIAL>.checkpoint/` as it completes (the
+//! layered phase every 20 steps too); a rerun resumes after the last completed phase
+//! whose settings are unchanged (`Keys`: other layered settings keep the geometry and the
+//! basic model; other basic settings keep the geometry; another bundle, resolution or
+//! geometry setting starts over, as does `--restart`). Pictures (height maps, edge points, loss curves, held-out
 //! error maps) go to `<MATERIAL>.report/`.
 
 use super::common::progress;
@@ -125,8 +127,14 @@ fn parse_iterations(list: &[String]) -> Result<Iterations> {
 /// The checkpoint's record: what was fitted, with what, and how far it got.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Checkpoint {
-    /// Identifies the bundle and settings; a mismatch starts over.
+    /// Identifies the bundle and the geometry phase's settings; a mismatch starts over.
     key: String,
+    /// The basic phase's settings ([`Keys`]); a mismatch redoes it and the layered phase.
+    #[serde(default)]
+    basic_key: Option<String>,
+    /// The layered phase's settings; a mismatch redoes that phase alone.
+    #[serde(default)]
+    layered_key: Option<String>,
     phases: Vec<serde_json::Value>,
     geometry_done: bool,
     basic_done: bool,
@@ -139,6 +147,8 @@ impl Checkpoint {
     fn new(key: String) -> Self {
         Self {
             key,
+            basic_key: None,
+            layered_key: None,
             phases: vec![],
             geometry_done: false,
             basic_done: false,
@@ -187,8 +197,21 @@ impl BarMonitor {
     }
 }
 
-fn fingerprint(bundle: &Bundle, args: &Args, it: &Iterations) -> Result<String> {
-    // FNV-1a over the manifest, the images' bytes and the settings.
+/// What each phase's checkpointed result depends on, one key per phase: a rerun with
+/// other layered settings keeps the geometry and the basic model, one with other basic
+/// settings keeps the geometry.
+struct Keys {
+    /// The bundle (FNV-1a over its manifest and a sample of its images' bytes), the
+    /// resolution and the geometry phase's iterations.
+    geometry: String,
+    /// The loss and the basic phase's iterations.
+    basic: String,
+    /// The loss (through the start's re-solved albedos and the layered loss), the seed and
+    /// the layered iterations (the learning rates' schedule depends on them).
+    layered: String,
+}
+
+fn keys(bundle: &Bundle, args: &Args, it: &Iterations) -> Result<Keys> {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     let mut eat = |bytes: &[u8]| {
         for b in bytes {
@@ -204,12 +227,21 @@ fn fingerprint(bundle: &Bundle, args: &Args, it: &Iterations) -> Result<String> 
             }
         }
     }
-    eat(format!(
-        "{:?}|{}|{:?}|{:?}|{}",
-        args.model, args.resolution, it, args.loss, args.seed
-    )
-    .as_bytes());
-    Ok(format!("{h:016x}"))
+    eat(format!("{}|{}", args.resolution, it.geometry).as_bytes());
+    Ok(Keys {
+        geometry: format!("{h:016x}"),
+        basic: format!("{:?}|{}", args.loss, it.basic),
+        layered: format!("{:?}|{}|{}", args.loss, args.seed, it.layered),
+    })
+}
+
+/// Forget the records of `phases` (a phase about to be redone).
+fn drop_records(ck: &mut Checkpoint, phases: &[&str]) {
+    ck.phases.retain(|p| {
+        p.get("phase")
+            .and_then(|v| v.as_str())
+            .is_none_or(|name| !phases.contains(&name))
+    });
 }
 
 fn fit_err(e: FitError) -> anyhow::Error {
@@ -259,22 +291,35 @@ pub fn run(args: Args) -> Result<()> {
     let ck_dir = sibling(&args.out, ".checkpoint");
     let report = sibling(&args.out, ".report");
     std::fs::create_dir_all(&report).with_context(|| format!("creating {}", report.display()))?;
-    let key = fingerprint(&bundle, &args, &it)?;
+    let keys = keys(&bundle, &args, &it)?;
     let ck_file = ck_dir.join("checkpoint.json");
     let mut ck = match std::fs::read(&ck_file) {
         Ok(bytes) if !args.restart => match serde_json::from_slice::<Checkpoint>(&bytes) {
-            Ok(c) if c.key == key => {
+            Ok(c) if c.key == keys.geometry => {
                 eprintln!("resuming from {}", ck_dir.display());
                 c
             }
-            _ => Checkpoint::new(key),
+            _ => Checkpoint::new(keys.geometry.clone()),
         },
-        _ => Checkpoint::new(key),
+        _ => Checkpoint::new(keys.geometry.clone()),
     };
     std::fs::create_dir_all(&ck_dir).with_context(|| format!("creating {}", ck_dir.display()))?;
-    if !ck.geometry_done {
-        // A fresh start (new settings, `--restart`, or none yet): an earlier run's layered
-        // state must not be resumed into it.
+    if ck.basic_key.as_deref() != Some(keys.basic.as_str()) {
+        if ck.basic_done {
+            eprintln!("basic settings changed: redoing the basic and layered phases");
+        }
+        ck.basic_done = false;
+        ck.layered_key = None;
+        drop_records(&mut ck, &["basic", "layered"]);
+    }
+    let layered_changed = ck.layered_key.as_deref() != Some(keys.layered.as_str());
+    if layered_changed && ck.layered_key.is_some() {
+        eprintln!("layered settings changed: redoing the layered phase");
+    }
+    if !ck.geometry_done || !ck.basic_done || layered_changed {
+        // Earlier phases redone, or other layered settings: an earlier run's layered
+        // state must not be resumed into this one.
+        drop_records(&mut ck, &["layered"]);
         for stale in ["layered_state.json", "layered_start.json"] {
             let path = ck_dir.join(stale);
             match std::fs::remove_file(&path) {
@@ -288,6 +333,9 @@ pub fn run(args: Args) -> Result<()> {
         write_file_atomic(&ck_file, &serde_json::to_vec_pretty(ck)?)?;
         Ok(())
     };
+    ck.basic_key = Some(keys.basic);
+    ck.layered_key = Some(keys.layered);
+    save_ck(&ck)?;
     let start_all = Instant::now();
 
     // Phase 1: geometry.

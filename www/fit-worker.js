@@ -1,9 +1,9 @@
 // One tile of a browser fit, in a dedicated Web Worker with its own wasm instance (the
 // page posts the compiled WebAssembly.Module; nothing is shared). Requests
 // {id, type, ...} are answered {id, ok, ...} or {id, error}; see fit.js for the protocol.
-import init, { FitWorker, fitMaterial, exportGlb } from "./pkg/lamina_web.js";
+import init, { FitPrepared, FitWorker, fitMaterial, exportGlb } from "./pkg/lamina_web.js";
 
-let tile = null;
+let tile = null, prepared = null;
 
 function answer(id, body, transfer = []) {
   self.postMessage({ id, ok: true, ...body }, transfer);
@@ -16,8 +16,15 @@ function need() {
 
 const handlers = {
   async init(m) { await init({ module_or_path: m.module }); return {}; },
-  start(m) {
-    tile = FitWorker.start(m.bundle, m.material, JSON.stringify(m.rect), m.options);
+  // Gathers the tile and scores its start candidates; the page sums them and picks.
+  prepare(m) {
+    prepared = FitPrepared.prepare(m.bundle, m.material, JSON.stringify(m.rect), m.options);
+    return { scores: JSON.parse(prepared.scores()) };
+  },
+  begin(m) {
+    if (!prepared) throw new Error("this worker has no prepared tile");
+    tile = prepared.begin(m.candidate);
+    prepared = null;
     const radiances = tile.radiances();
     return { body: { info: JSON.parse(tile.info()), border: tile.border(), radiances }, transfer: [radiances.buffer] };
   },

@@ -1,11 +1,13 @@
 // The page's fits: a pool of dedicated Web Workers (one wasm instance each, the compiled
 // module posted to them; no SharedArrayBuffer), each holding one tile (a band of texture
 // rows) of a layered refinement (lamina-web's FitWorker); the main thread holds the
-// FitCoordinator (the globals) and only passes messages and draws. Per step: every
+// FitCoordinator (the globals) and only passes messages and draws. Start: every worker
+// gathers its tile and scores the start candidates ("prepare"), chooseStart picks from the
+// summed scores, every worker begins there ("begin"). Per step: every
 // worker's partial sums → the coordinator's reduction → every worker applies; the TV halo
 // is the neighbours' border rows. Checkpoints (every tile's state and the coordinator's)
 // go to IndexedDB every few steps with the inputs, so a reload offers to resume.
-import { fitTiles, FitCoordinator } from "./pkg/lamina_web.js";
+import { fitTiles, chooseStart, FitCoordinator } from "./pkg/lamina_web.js";
 
 const $ = (id) => document.getElementById(id);
 const DB = "lamina-fit", STORE = "kv";
@@ -134,7 +136,7 @@ export function setupFit(app, showError) {
     const states = await Promise.all(tiles.map((t) => t.call("state")));
     await dbPut("checkpoint", {
       iteration: coord.iteration(), iterations: coord.iterations(), coord: coord.state(),
-      tiles: states.map((s) => s.state), rects: tileRects, losses: fit.losses, holdout: fit.holdout,
+      tiles: states.map((s) => s.state), rects: tileRects, losses: fit.losses, holdout: fit.holdout, start: fit.start ?? null,
       savedAt: Date.now(),
     });
     fit.checkpoints += 1;
@@ -161,7 +163,7 @@ export function setupFit(app, showError) {
     const record = JSON.stringify({
       tool: "lamina page fit", phase: "layered", iterations: coord.iteration(), losses: fit.losses,
       holdout_rmse: last ? last.rmse : null, holdout_kind: "texture-space relative RMSE of held-out observations",
-      workers: tiles.length,
+      workers: tiles.length, start: fit.start ?? null,
     });
     const r = await tiles[0].call("material", { material: inputs.material, texels, params, globals: coord.globals(), record },
       [texels.buffer, params.buffer]);
@@ -222,7 +224,7 @@ export function setupFit(app, showError) {
     if (!b || !m) { showError("Choose a capture bundle (.lamina) and a fitted material (.laminamat) to refine."); return; }
     showError("");
     stopWorkers();
-    Object.assign(fit, { cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now() });
+    Object.assign(fit, { cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), start: null });
     try {
       const bundle = new Uint8Array(await b.arrayBuffer()), material = new Uint8Array(await m.arrayBuffer());
       const iterations = Math.max(1, +$("fit-iterations").value || 200);
@@ -235,8 +237,13 @@ export function setupFit(app, showError) {
       setPhase("preparing", 0, tileRects.length);
       await spawn(tileRects.length);
       let ready = 0;
-      const started = await Promise.all(tiles.map((t, k) => t.call("start", { bundle, material, rect: tileRects[k], options })
+      // Each tile gathered and its start candidates scored (a basic material: its own
+      // globals and the coarse ones its fit record holds); the summed scores choose the
+      // start every tile begins at, as `lamina fit` chooses it.
+      const prepared = await Promise.all(tiles.map((t, k) => t.call("prepare", { bundle, material, rect: tileRects[k], options })
         .then((r) => { ready += 1; setPhase("preparing", ready, tileRects.length); return r; })));
+      fit.start = JSON.parse(chooseStart(JSON.stringify(prepared.map((p) => p.scores))));
+      const started = await Promise.all(tiles.map((t) => t.call("begin", { candidate: fit.start.chosen })));
       const total = started.reduce((a, s) => a + s.info.texels, 0);
       const rad = new Float32Array(started.reduce((a, s) => a + s.radiances.length, 0));
       let o = 0;
@@ -244,7 +251,11 @@ export function setupFit(app, showError) {
       coord = new FitCoordinator(JSON.stringify(tileRects), started[0].info.width, JSON.stringify(started[0].info.globals), options, total, rad);
       started.forEach((s, k) => coord.setBorder(k, s.border));
       fit.prepareMs = performance.now() - fit.startedAt;
-      $("fit-info").textContent = `${total} texels, ${started.reduce((a, s) => a + s.info.observations, 0)} observations, ${started.reduce((a, s) => a + s.info.holdout_observations, 0)} held out, ${tiles.length} workers`;
+      const errs = fit.start.relative_errors;
+      const startNote = errs.length > 1
+        ? `, start: ${fit.start.chosen === 0 ? "the material's own globals" : "the geometry phase's coarse globals"} (plain error ${errs.map((e) => e === null ? "–" : e.toFixed(3)).join(" / ")})`
+        : "";
+      $("fit-info").textContent = `${total} texels, ${started.reduce((a, s) => a + s.info.observations, 0)} observations, ${started.reduce((a, s) => a + s.info.holdout_observations, 0)} held out, ${tiles.length} workers${startNote}`;
       await measureHoldout();
       await run();
     } catch (e) { fail(e); }
@@ -257,7 +268,7 @@ export function setupFit(app, showError) {
       const ck = await dbGet("checkpoint");
       inputs = await dbGet("inputs");
       if (!ck || !inputs) throw new Error("no saved fit to resume");
-      Object.assign(fit, { cancelled: false, done: false, losses: ck.losses ?? [], holdout: ck.holdout ?? [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: ck.iteration });
+      Object.assign(fit, { cancelled: false, done: false, losses: ck.losses ?? [], holdout: ck.holdout ?? [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: ck.iteration, start: ck.start ?? null });
       tileRects = ck.rects;
       setPhase("preparing", 0, tileRects.length);
       await spawn(tileRects.length);

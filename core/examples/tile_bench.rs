@@ -38,6 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &material,
         rect,
         &opts,
+        0,
         &InitOptions::default(),
         &Silent,
     )?;

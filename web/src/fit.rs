@@ -6,6 +6,11 @@
 //! terms travel in the messages (the normaliser and the globals' gradient summed by the
 //! coordinator, a one-texel halo of the neighbours' textures for TV).
 //!
+//! A fit starts in two rounds, as `lamina fit` starts its layered phase: every worker
+//! gathers its tile and scores the candidate starts on it ([`Prepared`]); the page sums
+//! the scores and picks the lowest ([`choose`]); every worker begins at that candidate
+//! ([`Prepared::begin`], no second gather).
+//!
 //! Messages are JSON strings (small: a halo is two texel rows); bulk data (radiances,
 //! parameters, files) are typed arrays. Errors are one message naming the problem.
 //! [`Session`] is the platform-free core of a worker (tested natively);
@@ -14,12 +19,15 @@
 use lamina_core::bundle::io;
 use lamina_core::bundle::Bundle;
 use lamina_core::fit::albedo_init::{InitOptions, LayeredGlobals, TexelParams};
+use lamina_core::fit::basic::BasicFitOptions;
 use lamina_core::fit::layered::tiles::{
     assemble, bands, halo_for, Halo, MaterialTile, TileApply, TileCoordinator, TileFit,
     TilePartial, TileStep,
 };
+use lamina_core::fit::layered::tiles::{tile_observations, tile_starts, StartScore, TileStarts};
 use lamina_core::fit::layered::LayeredFitOptions;
-use lamina_core::fit::obs::TexelRect;
+use lamina_core::fit::obs::{Observations, TexelRect};
+use lamina_core::fit::start::{lowest, ErrorSums, StartOptions};
 use lamina_core::fit::Silent;
 use lamina_core::material::Material;
 
@@ -87,23 +95,73 @@ struct Info {
     globals: LayeredGlobals,
 }
 
-impl Session {
-    /// Gathers the tile's observations of `bundle` on `material`'s shape and starts (by
-    /// albedo mapping for a basic material, `lamina fit`'s rule).
-    pub fn start(
-        bundle: &[u8],
-        material: &[u8],
-        rect: &str,
-        options: &str,
-    ) -> Result<Self, String> {
+/// A worker's tile gathered and its candidate starts scored, not yet started: the page
+/// sums each candidate's scores over the tiles, picks the lowest ([`choose`]; `lamina
+/// fit`'s rule, `lamina_core::fit::start`) and starts every tile from it
+/// ([`Prepared::begin`]).
+pub struct Prepared {
+    observations: (Observations, Observations),
+    rect: TexelRect,
+    starts: TileStarts,
+    opts: LayeredFitOptions,
+}
+
+impl Prepared {
+    /// Gathers the tile `rect` (JSON) of `bundle` on `material`'s shape and maps and scores
+    /// its candidate starts (a basic material: its own globals and the coarse ones its fit
+    /// record holds; a layered material: itself).
+    pub fn new(bundle: &[u8], material: &[u8], rect: &str, options: &str) -> Result<Self, String> {
         let opts = parse_options(options)?;
         let rect: TexelRect = parse("tile", rect)?;
         let (b, m) = (read_bundle(bundle)?, read_material(material)?);
-        let tile = MaterialTile::start(&b, &m, rect, &opts, &InitOptions::default(), &Silent)
-            .map_err(|e| format!("fit start: {e}"))?;
-        Ok(Self { tile, opts })
+        let observations =
+            tile_observations(&b, &m, rect, &Silent).map_err(|e| format!("fit start: {e}"))?;
+        // The albedos are re-solved under the fit's loss, as `lamina fit` does.
+        let basic_opts = BasicFitOptions {
+            loss: opts.loss,
+            ..Default::default()
+        };
+        let starts = tile_starts(
+            &m,
+            &observations.0,
+            &InitOptions::default(),
+            &basic_opts,
+            &StartOptions::default(),
+            &Silent,
+        )
+        .map_err(|e| format!("fit start: {e}"))?;
+        Ok(Self {
+            observations,
+            rect,
+            starts,
+            opts,
+        })
     }
 
+    /// The candidates' scores over this tile, JSON `[{"globals", "sums": {"residual",
+    /// "photo"}}, …]` (empty for a layered material).
+    pub fn scores(&self) -> Result<String, String> {
+        json(&self.starts.scores)
+    }
+
+    /// Starts the tile at candidate `candidate` ([`choose`]'s).
+    pub fn begin(self, candidate: usize) -> Result<Session, String> {
+        let n = self.starts.starts.len();
+        let start = self
+            .starts
+            .starts
+            .get(candidate)
+            .ok_or_else(|| format!("fit start: candidate {candidate} of {n}"))?;
+        let tile = MaterialTile::begin(self.observations, self.rect, start, &self.opts, &Silent)
+            .map_err(|e| format!("fit start: {e}"))?;
+        Ok(Session {
+            tile,
+            opts: self.opts,
+        })
+    }
+}
+
+impl Session {
     /// Takes up a tile's checkpoint ([`Session::state`]).
     pub fn resume(
         bundle: &[u8],
@@ -245,6 +303,41 @@ pub fn glb_of(material: &[u8]) -> Result<Vec<u8>, String> {
     lamina_core::export::gltf::material_to_glb(&m, &Default::default()).map_err(|e| e.to_string())
 }
 
+/// The start every tile takes: the candidate whose scores, summed over the tiles (JSON:
+/// one [`Prepared::scores`] array per tile), give the lowest plain relative error;
+/// JSON `{"chosen", "relative_errors": […], "globals": […]}`. No candidates (a layered
+/// material): candidate 0, which starts it from itself.
+pub fn choose(per_tile: &str) -> Result<String, String> {
+    let tiles: Vec<Vec<StartScore>> = parse("start scores", per_tile)?;
+    let n = tiles.first().map_or(0, Vec::len);
+    if tiles.iter().any(|t| t.len() != n) {
+        return Err("start scores: the tiles offer different numbers of candidates".into());
+    }
+    let mut total = vec![ErrorSums::default(); n];
+    for t in &tiles {
+        for (a, s) in total.iter_mut().zip(t) {
+            *a = *a + s.sums;
+        }
+    }
+    let errors: Vec<f64> = total
+        .iter()
+        .map(|s| s.relative_error().unwrap_or(f64::INFINITY))
+        .collect();
+    let chosen = if n == 0 {
+        0
+    } else {
+        lowest(&errors).ok_or("start scores: no candidate has a finite score")?
+    };
+    let globals: Vec<_> = tiles
+        .first()
+        .map_or(Vec::new(), |t| t.iter().map(|s| s.globals).collect());
+    json(&serde_json::json!({
+        "chosen": chosen,
+        "relative_errors": errors.iter().map(|e| e.is_finite().then_some(*e)).collect::<Vec<_>>(),
+        "globals": globals,
+    }))
+}
+
 /// The coordinator's side (main thread): the globals, the tiles' borders, the reduction.
 pub struct Coordinator {
     inner: TileCoordinator,
@@ -382,10 +475,52 @@ pub mod bindings {
         material_zip(material, texels, params, globals, record).map_err(e)
     }
 
+    /// The start every tile takes, from every tile's `startScores` (a JSON array of them).
+    #[wasm_bindgen(js_name = chooseStart)]
+    pub fn choose_start(per_tile: &str) -> Result<String, JsError> {
+        choose(per_tile).map_err(e)
+    }
+
     /// A `.laminamat` as `.glb`.
     #[wasm_bindgen(js_name = exportGlb)]
     pub fn export_glb(material: &[u8]) -> Result<Vec<u8>, JsError> {
         glb_of(material).map_err(e)
+    }
+
+    /// One tile of a fit gathered and its start candidates scored (`Prepared`).
+    #[wasm_bindgen]
+    pub struct FitPrepared {
+        p: Option<Prepared>,
+    }
+
+    #[wasm_bindgen]
+    impl FitPrepared {
+        pub fn prepare(
+            bundle: &[u8],
+            material: &[u8],
+            rect: &str,
+            options: &str,
+        ) -> Result<FitPrepared, JsError> {
+            Ok(FitPrepared {
+                p: Some(Prepared::new(bundle, material, rect, options).map_err(e)?),
+            })
+        }
+        pub fn scores(&self) -> Result<String, JsError> {
+            match &self.p {
+                Some(p) => p.scores().map_err(e),
+                None => Err(JsError::new("this tile has already begun")),
+            }
+        }
+        /// Starts the tile at candidate `candidate` (once).
+        pub fn begin(&mut self, candidate: usize) -> Result<FitWorker, JsError> {
+            let p = self
+                .p
+                .take()
+                .ok_or_else(|| JsError::new("this tile has already begun"))?;
+            Ok(FitWorker {
+                s: p.begin(candidate).map_err(e)?,
+            })
+        }
     }
 
     /// One tile of a fit, in a dedicated worker.
@@ -396,17 +531,6 @@ pub mod bindings {
 
     #[wasm_bindgen]
     impl FitWorker {
-        /// Gathers the tile `rect` (JSON) of `bundle` on `material`'s shape and starts.
-        pub fn start(
-            bundle: &[u8],
-            material: &[u8],
-            rect: &str,
-            options: &str,
-        ) -> Result<FitWorker, JsError> {
-            Ok(FitWorker {
-                s: Session::start(bundle, material, rect, options).map_err(e)?,
-            })
-        }
         /// Takes up a tile checkpoint (`state()`).
         pub fn resume(
             bundle: &[u8],

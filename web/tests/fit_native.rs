@@ -7,8 +7,14 @@
 mod fitdata;
 
 use lamina_core::bundle::io;
+use lamina_core::fit::basic::{BasicFitOptions, BasicGlobals};
+use lamina_core::fit::layered::tiles::{recorded_alternatives, tile_observations};
+use lamina_core::fit::obs::TexelRect;
+use lamina_core::fit::pipeline::basic_fit_of;
+use lamina_core::fit::start::{choose_start, StartOptions};
+use lamina_core::fit::Silent;
 use lamina_core::material::ModelKind;
-use lamina_web::fit::{Coordinator, Session};
+use lamina_web::fit::{Coordinator, Prepared, Session};
 
 const OPTIONS: &str = r#"{"iterations": 12, "obs_per_texel": 0, "globals_fraction": 0.5, "variance_samples": 4, "tv_weight": 0.05}"#;
 
@@ -59,6 +65,128 @@ fn a_tiled_refinement_lowers_the_loss_resumes_and_exports() {
     let e = sessions[0].partial(&stale).unwrap_err();
     assert!(e.contains("iteration"), "{e}");
     // Bad input is an error, not a panic.
-    assert!(Session::start(b"junk", &material, &tiles, OPTIONS).is_err());
+    assert!(Prepared::new(b"junk", &material, &tiles, OPTIONS).is_err());
+    let rect = serde_json::from_str::<Vec<serde_json::Value>>(&tiles).unwrap()[0].to_string();
+    let p = Prepared::new(&bundle, &material, &rect, OPTIONS).unwrap();
+    let e = p.begin(5).err().unwrap();
+    assert!(e.contains("candidate 5 of 1"), "{e}");
     let _ = &mut run;
+}
+
+/// The basic material with globals `own` and, as `lamina fit` records them, the geometry
+/// phase's coarse globals `coarse`.
+fn with_start_candidates(material: &[u8], own: BasicGlobals, coarse: BasicGlobals) -> Vec<u8> {
+    let mut m = io::read_material_zip(material).unwrap();
+    m.globals
+        .insert("roughness_front".into(), own.roughness_front);
+    m.globals
+        .insert("roughness_back".into(), own.roughness_back);
+    m.globals.insert("ior".into(), own.ior);
+    m.fit = serde_json::json!({"phases": [{"phase": "geometry", "coarse_globals": coarse}]});
+    io::write_material_zip(&m).unwrap()
+}
+
+/// The start chosen over `tiles` tiles, and the tiles prepared.
+fn chosen_of(bundle: &[u8], material: &[u8], tiles: usize) -> (serde_json::Value, Vec<Prepared>) {
+    let rects: Vec<serde_json::Value> =
+        serde_json::from_str(&lamina_web::fit::tiles_json(material, tiles).unwrap()).unwrap();
+    let prepared: Vec<Prepared> = rects
+        .iter()
+        .map(|r| Prepared::new(bundle, material, &r.to_string(), OPTIONS).unwrap())
+        .collect();
+    let scores: Vec<serde_json::Value> = prepared
+        .iter()
+        .map(|p| serde_json::from_str(&p.scores().unwrap()).unwrap())
+        .collect();
+    let chosen = lamina_web::fit::choose(&serde_json::to_string(&scores).unwrap()).unwrap();
+    (serde_json::from_str(&chosen).unwrap(), prepared)
+}
+
+#[test]
+fn the_page_chooses_the_start_lamina_fit_would() {
+    // The basic material's own globals with a far too sharp back interface (a start of
+    // spikes, `fit::start`), its record offering the example's own globals as the coarse
+    // ones: the tiles' summed scores choose the coarse ones, as `choose_start` does on
+    // the whole; offered the other way round, they keep the material's own.
+    let (bundle, material) = fitdata::problem(20, 96, 80);
+    let m = io::read_material_zip(&material).unwrap();
+    let good = BasicGlobals {
+        roughness_front: m.globals["roughness_front"],
+        roughness_back: m.globals["roughness_back"],
+        ior: m.globals["ior"],
+    };
+    let sharp = BasicGlobals {
+        roughness_back: 0.06,
+        ..good
+    };
+    let sharp_own = with_start_candidates(&material, sharp, good);
+    // One tile is the whole: its scores are `choose_start`'s.
+    let (whole, _) = chosen_of(&bundle, &sharp_own, 1);
+    let b = io::read_bundle_zip(&bundle).unwrap();
+    let sm = io::read_material_zip(&sharp_own).unwrap();
+    let rect = TexelRect {
+        x0: 0,
+        y0: 0,
+        x1: sm.width,
+        y1: sm.height,
+    };
+    let (obs, _) = tile_observations(&b, &sm, rect, &Silent).unwrap();
+    let core = choose_start(
+        &obs,
+        &basic_fit_of(&sm, &obs).unwrap(),
+        &recorded_alternatives(&sm),
+        &BasicFitOptions::default(),
+        &StartOptions::default(),
+        &Silent,
+    )
+    .unwrap();
+    assert_eq!(
+        whole["chosen"].as_u64(),
+        Some(core.chosen as u64),
+        "{whole}"
+    );
+    for (e, c) in whole["relative_errors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(&core.candidates)
+    {
+        let e = e.as_f64().unwrap();
+        assert!(
+            (e - c.relative_error).abs() <= 1e-9 * c.relative_error,
+            "{e} against {}",
+            c.relative_error
+        );
+    }
+    // Split in two, the same choice: the coarse (good) globals, well apart.
+    let (split, prepared) = chosen_of(&bundle, &sharp_own, 2);
+    assert_eq!(split["chosen"].as_u64(), Some(1), "{split}");
+    let e: Vec<f64> = split["relative_errors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(e[0] > 1.3 * e[1], "{split}");
+    // The tiles then begin at the chosen globals.
+    for p in prepared {
+        let s = p.begin(1).unwrap();
+        let info = serde_json::from_str::<serde_json::Value>(&s.info().unwrap()).unwrap();
+        let g = &info["globals"];
+        assert_eq!(
+            g["roughness_back"].as_f64(),
+            Some(good.roughness_back),
+            "{g}"
+        );
+    }
+    // The other way round the material's own globals stay.
+    let good_own = with_start_candidates(&material, good, sharp);
+    assert_eq!(
+        chosen_of(&bundle, &good_own, 1).0["chosen"].as_u64(),
+        Some(0)
+    );
+    // A material with no recorded alternatives has one candidate, its own.
+    let (one, _) = chosen_of(&bundle, &material, 1);
+    assert_eq!(one["chosen"].as_u64(), Some(0), "{one}");
+    assert_eq!(one["relative_errors"].as_array().unwrap().len(), 1, "{one}");
 }

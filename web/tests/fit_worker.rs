@@ -8,7 +8,9 @@
 
 mod fitdata;
 
-use lamina_web::fit::bindings::{export_glb, fit_material, fit_tiles, FitCoordinator, FitWorker};
+use lamina_web::fit::bindings::{
+    choose_start, export_glb, fit_material, fit_tiles, FitCoordinator, FitPrepared, FitWorker,
+};
 use wasm_bindgen_test::*;
 
 wasm_bindgen_test_configure!(run_in_dedicated_worker);
@@ -35,10 +37,11 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
     let (bundle, material) = fitdata::problem(16, 64, 48);
     let tiles = ok(fit_tiles(&material, 2));
     let rects: Vec<serde_json::Value> = serde_json::from_str(&tiles).unwrap();
-    let mut workers: Vec<FitWorker> = rects
+    // Prepared, scored, the start chosen over the tiles, begun: the page's start.
+    let mut prepared: Vec<FitPrepared> = rects
         .iter()
         .map(|r| {
-            ok(FitWorker::start(
+            ok(FitPrepared::prepare(
                 &bundle,
                 &material,
                 &r.to_string(),
@@ -46,6 +49,19 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
             ))
         })
         .collect();
+    let scores: Vec<serde_json::Value> = prepared
+        .iter()
+        .map(|p| serde_json::from_str(&ok(p.scores())).unwrap())
+        .collect();
+    let chosen: serde_json::Value =
+        serde_json::from_str(&ok(choose_start(&serde_json::to_string(&scores).unwrap()))).unwrap();
+    let candidate = chosen["chosen"].as_u64().unwrap() as usize;
+    let mut workers: Vec<FitWorker> = prepared
+        .iter_mut()
+        .map(|p| ok(p.begin(candidate)))
+        .collect();
+    // A tile begins once.
+    assert!(prepared[0].begin(candidate).is_err());
     let infos: Vec<serde_json::Value> = workers
         .iter()
         .map(|w| serde_json::from_str(&ok(w.info())).unwrap())
@@ -112,5 +128,5 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
     let glb = ok(export_glb(&mat));
     assert_eq!(&glb[..4], b"glTF");
     // Bad input throws (a JsError), never panics.
-    assert!(FitWorker::start(b"junk", &material, &rects[0].to_string(), OPTIONS).is_err());
+    assert!(FitPrepared::prepare(b"junk", &material, &rects[0].to_string(), OPTIONS).is_err());
 }

@@ -27,7 +27,7 @@ const fitState = (page) => page.evaluate(() => {
   const f = window.lamina.fit;
   return { iteration: f.iteration, iterations: f.iterations, losses: f.losses, phase: f.phase, running: f.running,
     checkpoints: f.checkpoints, holdout: f.holdout, error: f.error, workers: f.workers, resumable: f.resumable,
-    resumedFrom: f.resumedFrom, viewerUpdates: f.viewerUpdates ?? 0, stepMs: f.stepMs };
+    resumedFrom: f.resumedFrom, viewerUpdates: f.viewerUpdates ?? 0, stepMs: f.stepMs, start: f.start };
 });
 
 async function ready(page) {
@@ -74,6 +74,11 @@ test("fit in Web Workers: loss falls, held-out RMSE, resume after reload, cancel
       const mid = await fitState(page);
       assert.equal(mid.error, null, `fit error: ${mid.error}`);
       assert.ok(mid.workers >= 1, `${mid.workers} workers`);
+      // The start was chosen over the tiles' summed scores: this material (a basic truth,
+      // no fit record) offers its own globals alone, scored.
+      assert.equal(mid.start.chosen, 0, JSON.stringify(mid.start));
+      assert.equal(mid.start.relative_errors.length, 1, JSON.stringify(mid.start));
+      assert.ok(mid.start.relative_errors[0] > 0 && mid.start.relative_errors[0] < 10, JSON.stringify(mid.start));
       assert.ok(mid.iteration >= 10 && mid.iteration < 400, `iteration ${mid.iteration}`);
       assert.ok(mid.holdout.length >= 2, "held-out RMSE measured");
       assert.match(await page.textContent("#fit-holdout"), /held-out relative RMSE \d\.\d{4}/);
@@ -95,6 +100,7 @@ test("fit in Web Workers: loss falls, held-out RMSE, resume after reload, cancel
       const res = await fitState(page);
       assert.equal(res.error, null, `fit error after resume: ${res.error}`);
       assert.equal(res.resumedFrom, saved.iteration);
+      assert.deepEqual(res.start, mid.start, "the start's record survives the reload");
       assert.ok(res.losses.length === res.iteration, `${res.losses.length} losses at iteration ${res.iteration}`);
 
       // Cancel: stops after the current step, before the end.

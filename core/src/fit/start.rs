@@ -80,6 +80,50 @@ pub fn plain_relative_error(
     opts: &StartOptions,
     monitor: &dyn Monitor,
 ) -> Result<f64, FitError> {
+    let sums = plain_error_sums(start, obs, opts, monitor)?;
+    sums.relative_error().ok_or_else(|| {
+        FitError::Invalid(
+            "layered start: no observation with a positive radiance to score it".into(),
+        )
+    })
+}
+
+/// A start's score as sums: `Σ (p − y)²` and `Σ y²` over the scored observations, each
+/// multiplied by the stride (estimates of the sums over all observations), so that the
+/// sums of the tiles of a split fit ([`super::layered::tiles`]) add up to a score of the
+/// whole.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ErrorSums {
+    pub residual: f64,
+    pub photo: f64,
+}
+
+impl ErrorSums {
+    /// `√(residual / photo)`; none without a positive photo sum or with a non-finite
+    /// residual.
+    pub fn relative_error(&self) -> Option<f64> {
+        (self.photo > 0.0 && self.residual.is_finite()).then(|| (self.residual / self.photo).sqrt())
+    }
+}
+
+impl std::ops::Add for ErrorSums {
+    type Output = Self;
+    fn add(self, o: Self) -> Self {
+        Self {
+            residual: self.residual + o.residual,
+            photo: self.photo + o.photo,
+        }
+    }
+}
+
+/// [`plain_relative_error`]'s sums (every `stride`-th observation, `stride` from
+/// `opts.subset`).
+pub fn plain_error_sums(
+    start: &LayeredStart,
+    obs: &Observations,
+    opts: &StartOptions,
+    monitor: &dyn Monitor,
+) -> Result<ErrorSums, FitError> {
     if start.texels.len() != obs.len() {
         return Err(FitError::Invalid(
             "layered start: texel count differs from the observations'".into(),
@@ -115,12 +159,32 @@ pub fn plain_relative_error(
     let (num, den) = sums
         .iter()
         .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x, b + y));
-    if den <= 0.0 || !num.is_finite() {
-        return Err(FitError::Invalid(
-            "layered start: no observation with a positive radiance to score it".into(),
-        ));
+    Ok(ErrorSums {
+        residual: num * stride as f64,
+        photo: den * stride as f64,
+    })
+}
+
+/// The basic fits whose albedo mappings are the candidate starts: `basic` itself, then
+/// the basic model re-solved in closed form at each of `alternatives` that differs from
+/// its globals (`basic_opts.loss` is the loss it is re-solved under).
+pub fn candidate_fits(
+    obs: &Observations,
+    basic: &BasicFit,
+    alternatives: &[BasicGlobals],
+    basic_opts: &BasicFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<Vec<BasicFit>, FitError> {
+    let resolve = BasicFitOptions {
+        iterations: 0,
+        fit_globals: false,
+        ..*basic_opts
+    };
+    let mut fits = vec![basic.clone()];
+    for g in alternatives.iter().filter(|g| **g != basic.globals) {
+        fits.push(fit_basic(obs, *g, &resolve, monitor)?);
     }
-    Ok((num / den).sqrt())
+    Ok(fits)
 }
 
 /// The layered start (module doc): albedo mapping of `basic`, and of the basic model
@@ -136,17 +200,10 @@ pub fn choose_start(
 ) -> Result<ChosenStart, FitError> {
     let mut best: Option<(f64, usize, LayeredStart)> = None;
     let mut candidates = Vec::new();
-    let resolve = BasicFitOptions {
-        iterations: 0,
-        fit_globals: false,
-        ..*basic_opts
-    };
-    let resolved = alternatives
+    for (i, bf) in candidate_fits(obs, basic, alternatives, basic_opts, monitor)?
         .iter()
-        .filter(|g| **g != basic.globals)
-        .map(|g| fit_basic(obs, *g, &resolve, monitor))
-        .collect::<Result<Vec<_>, _>>()?;
-    for (i, bf) in std::iter::once(basic).chain(&resolved).enumerate() {
+        .enumerate()
+    {
         let start = albedo_mapping(bf, &opts.init, monitor)?;
         let e = plain_relative_error(&start, obs, opts, monitor)?;
         candidates.push(StartCandidate {
@@ -163,6 +220,17 @@ pub fn choose_start(
         chosen,
         candidates,
     })
+}
+
+/// The index of the lowest score (the earlier on ties), none if no score is finite.
+pub fn lowest(scores: &[f64]) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (i, &e) in scores.iter().enumerate() {
+        if e.is_finite() && best.is_none_or(|(_, b)| e < b) {
+            best = Some((i, e));
+        }
+    }
+    best.map(|(i, _)| i)
 }
 
 #[cfg(test)]

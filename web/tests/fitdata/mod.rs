@@ -10,7 +10,7 @@ use lamina_core::bundle::{io, Bundle, CaptureSpec};
 use lamina_core::layered::{Estimator, WalkConfig};
 use lamina_core::material::ModelKind;
 use lamina_core::render::{RenderOptions, Scene};
-use lamina_web::fit::{tiles_json, Coordinator, Session};
+use lamina_web::fit::{choose, tiles_json, Coordinator, Prepared, Session};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize};
 
@@ -124,9 +124,21 @@ pub fn texels_and_width(infos: &[serde_json::Value]) -> (usize, usize) {
 pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize) -> Run {
     let rects: Vec<serde_json::Value> =
         serde_json::from_str(&tiles_json(material, tiles).unwrap()).unwrap();
-    let mut sessions: Vec<Session> = rects
+    // The start, as the page chooses it: every tile scores the candidates, the sums pick.
+    let prepared: Vec<Prepared> = rects
         .iter()
-        .map(|r| Session::start(bundle, material, &r.to_string(), options).unwrap())
+        .map(|r| Prepared::new(bundle, material, &r.to_string(), options).unwrap())
+        .collect();
+    let scores: Vec<serde_json::Value> = prepared
+        .iter()
+        .map(|p| serde_json::from_str(&p.scores().unwrap()).unwrap())
+        .collect();
+    let chosen: serde_json::Value =
+        serde_json::from_str(&choose(&serde_json::to_string(&scores).unwrap()).unwrap()).unwrap();
+    let candidate = chosen["chosen"].as_u64().unwrap() as usize;
+    let mut sessions: Vec<Session> = prepared
+        .into_iter()
+        .map(|p| p.begin(candidate).unwrap())
         .collect();
     let infos: Vec<serde_json::Value> = sessions
         .iter()

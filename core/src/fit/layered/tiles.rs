@@ -39,8 +39,10 @@ use crate::bundle::Bundle;
 use crate::fit::adam::Adam;
 use crate::fit::albedo_init::TexelParams;
 use crate::fit::albedo_init::{albedo_mapping, InitOptions, LayeredGlobals, LayeredStart};
+use crate::fit::basic::{BasicFit, BasicFitOptions, BasicGlobals};
 use crate::fit::loss::median_radiance;
 use crate::fit::obs::{gather, GatherOptions, Observations, TexelRect};
+use crate::fit::start::{candidate_fits, plain_error_sums, ErrorSums, StartOptions};
 use crate::fit::{check_cancel, pipeline, FitError, Monitor};
 use crate::layered::walk::{Estimator, WalkConfig};
 use crate::material::{Material, ModelKind};
@@ -592,17 +594,109 @@ pub fn tile_observations(
     Ok((t, h))
 }
 
-/// The layered start of `material` at the observed texels of `obs`.
-pub fn material_start(
+/// The globals a basic material offers as alternative layered starts besides its own
+/// ([`crate::fit::start`]): the geometry phase's coarse globals, from the fit record
+/// `lamina fit` writes (none in a material without one).
+pub fn recorded_alternatives(material: &Material) -> Vec<BasicGlobals> {
+    let phases = material.fit.get("phases").and_then(|p| p.as_array());
+    phases
+        .into_iter()
+        .flatten()
+        .filter(|p| p.get("phase").and_then(|v| v.as_str()) == Some("geometry"))
+        .filter_map(|p| p.get("coarse_globals"))
+        .filter_map(|g| serde_json::from_value::<BasicGlobals>(g.clone()).ok())
+        .collect()
+}
+
+/// The candidate starts' basic fits of a basic material at the texels of `obs`
+/// ([`candidate_fits`]: its own, then re-solved at [`recorded_alternatives`]); none for
+/// a layered material, which starts from itself.
+fn material_candidates(
+    material: &Material,
+    obs: &Observations,
+    basic_opts: &BasicFitOptions,
+    monitor: &dyn Monitor,
+) -> Result<Vec<BasicFit>, FitError> {
+    match material.model {
+        ModelKind::Basic => {
+            let bfit = pipeline::basic_fit_of(material, obs)?;
+            candidate_fits(
+                obs,
+                &bfit,
+                &recorded_alternatives(material),
+                basic_opts,
+                monitor,
+            )
+        }
+        ModelKind::Layered => Ok(Vec::new()),
+    }
+}
+
+/// One candidate start of a split fit and its score's sums over a tile: the tiles' sums
+/// add up to the whole's ([`ErrorSums`]), and the coordinator starts every tile from the
+/// candidate with the lowest total ([`crate::fit::start::lowest`]), as `lamina fit` does.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartScore {
+    pub globals: BasicGlobals,
+    pub sums: ErrorSums,
+}
+
+/// A tile's candidate starts: for a basic material the albedo mappings of
+/// [`material_candidates`] with their scores, for a layered one its own parameters alone
+/// (nothing to choose, no scores).
+pub struct TileStarts {
+    pub starts: Vec<LayeredStart>,
+    pub scores: Vec<StartScore>,
+}
+
+/// Every candidate start of `material` over the tile's observations `obs`, scored.
+pub fn tile_starts(
     material: &Material,
     obs: &Observations,
     init: &InitOptions,
+    basic_opts: &BasicFitOptions,
+    opts: &StartOptions,
+    monitor: &dyn Monitor,
+) -> Result<TileStarts, FitError> {
+    if material.model == ModelKind::Layered {
+        return Ok(TileStarts {
+            starts: vec![material_start(material, obs, 0, init, basic_opts, monitor)?],
+            scores: Vec::new(),
+        });
+    }
+    let (mut starts, mut scores) = (Vec::new(), Vec::new());
+    for bf in material_candidates(material, obs, basic_opts, monitor)? {
+        let start = albedo_mapping(&bf, init, monitor)?;
+        scores.push(StartScore {
+            globals: bf.globals,
+            sums: plain_error_sums(&start, obs, opts, monitor)?,
+        });
+        starts.push(start);
+    }
+    Ok(TileStarts { starts, scores })
+}
+
+/// The layered start of `material` at the observed texels of `obs`: for a basic material
+/// the albedo mapping of candidate `candidate` ([`start_scores`]' order; 0 is its own
+/// globals), for a layered one its own textures and globals.
+pub fn material_start(
+    material: &Material,
+    obs: &Observations,
+    candidate: usize,
+    init: &InitOptions,
+    basic_opts: &BasicFitOptions,
     monitor: &dyn Monitor,
 ) -> Result<LayeredStart, FitError> {
     match material.model {
         ModelKind::Basic => {
-            let bfit = pipeline::basic_fit_of(material, obs)?;
-            albedo_mapping(&bfit, init, monitor)
+            let fits = material_candidates(material, obs, basic_opts, monitor)?;
+            let bf = fits.get(candidate).ok_or_else(|| {
+                FitError::Invalid(format!(
+                    "start candidate {candidate}: the material offers {}",
+                    fits.len()
+                ))
+            })?;
+            albedo_mapping(bf, init, monitor)
         }
         ModelKind::Layered => {
             let f = pipeline::layered_fit_of(material, obs)?;
@@ -616,17 +710,42 @@ pub fn material_start(
 
 impl MaterialTile {
     /// Gathers the tile's observations and starts its state.
+    /// `candidate` picks a basic material's start ([`material_start`]).
     pub fn start(
         bundle: &Bundle,
         material: &Material,
         rect: TexelRect,
         opts: &LayeredFitOptions,
+        candidate: usize,
         init: &InitOptions,
         monitor: &dyn Monitor,
     ) -> Result<Self, FitError> {
         let (train, holdout) = tile_observations(bundle, material, rect, monitor)?;
-        let start = material_start(material, &train, init, monitor)?;
+        // The albedos are re-solved under the fit's loss, as `lamina fit` does.
+        let basic_opts = BasicFitOptions {
+            loss: opts.loss,
+            ..Default::default()
+        };
+        let start = material_start(material, &train, candidate, init, &basic_opts, monitor)?;
         let fit = TileFit::start(&train, rect, &start, opts, monitor)?;
+        Ok(Self {
+            train,
+            holdout,
+            fit,
+            globals: start.globals,
+        })
+    }
+
+    /// Starts the state of a tile whose observations are gathered ([`tile_observations`])
+    /// at `start` (one of [`tile_starts`]).
+    pub fn begin(
+        (train, holdout): (Observations, Observations),
+        rect: TexelRect,
+        start: &LayeredStart,
+        opts: &LayeredFitOptions,
+        monitor: &dyn Monitor,
+    ) -> Result<Self, FitError> {
+        let fit = TileFit::start(&train, rect, start, opts, monitor)?;
         Ok(Self {
             train,
             holdout,

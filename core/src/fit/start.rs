@@ -182,7 +182,18 @@ pub fn candidate_fits(
     };
     let mut fits = vec![basic.clone()];
     for g in alternatives.iter().filter(|g| **g != basic.globals) {
-        fits.push(fit_basic(obs, *g, &resolve, monitor)?);
+        if obs.is_empty() {
+            // Nothing to re-solve (a tile of a split fit may observe nothing): the
+            // candidate is its globals alone.
+            fits.push(BasicFit {
+                globals: *g,
+                albedos: Vec::new(),
+                observed: Vec::new(),
+                losses: Vec::new(),
+            });
+        } else {
+            fits.push(fit_basic(obs, *g, &resolve, monitor)?);
+        }
     }
     Ok(fits)
 }
@@ -254,6 +265,38 @@ mod tests {
             max_bounces: 32,
             seed: 11,
         }
+    }
+
+    #[test]
+    fn a_tile_that_observes_nothing_offers_every_candidate_and_scores_zero() {
+        // A band of a split fit may hold no observed texel: its candidates are the
+        // globals alone (nothing to re-solve), and its sums add nothing to the whole's.
+        let empty = Observations {
+            width: 8,
+            height: 8,
+            texels: vec![],
+            offsets: vec![0],
+            obs: vec![],
+        };
+        let own = BasicFit {
+            globals: BasicGlobals::default(),
+            albedos: vec![],
+            observed: vec![],
+            losses: vec![],
+        };
+        let alt = BasicGlobals {
+            roughness_back: 0.31,
+            ..BasicGlobals::default()
+        };
+        let fits =
+            candidate_fits(&empty, &own, &[alt], &BasicFitOptions::default(), &Silent).unwrap();
+        assert_eq!(fits.len(), 2);
+        assert_eq!(fits[1].globals, alt);
+        let start = albedo_mapping(&fits[1], &quick().init, &Silent).unwrap();
+        assert!(start.texels.is_empty());
+        let sums = plain_error_sums(&start, &empty, &quick(), &Silent).unwrap();
+        assert_eq!(sums, ErrorSums::default());
+        assert_eq!(sums.relative_error(), None);
     }
 
     #[test]

@@ -677,7 +677,7 @@ pub fn tile_starts(
 }
 
 /// The layered start of `material` at the observed texels of `obs`: for a basic material
-/// the albedo mapping of candidate `candidate` ([`start_scores`]' order; 0 is its own
+/// the albedo mapping of candidate `candidate` ([`tile_starts`]' order; 0 is its own
 /// globals), for a layered one its own textures and globals.
 pub fn material_start(
     material: &Material,

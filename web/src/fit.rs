@@ -475,7 +475,8 @@ pub mod bindings {
         material_zip(material, texels, params, globals, record).map_err(e)
     }
 
-    /// The start every tile takes, from every tile's `startScores` (a JSON array of them).
+    /// The start every tile takes, from every tile's `FitPrepared.scores()` (a JSON array of
+    /// them; `choose`).
     #[wasm_bindgen(js_name = chooseStart)]
     pub fn choose_start(per_tile: &str) -> Result<String, JsError> {
         choose(per_tile).map_err(e)

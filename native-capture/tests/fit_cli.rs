@@ -33,6 +33,27 @@ fn small_fit_args(dir: &Path, model: &str, iterations: &str) -> Vec<String> {
     .to_vec()
 }
 
+/// `lamina fit` with `args` (as [`small_fit_args`] gives them); its stderr.
+fn fit_stderr(args: &[String]) -> String {
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    String::from_utf8_lossy(&ok(&args).stderr).into_owned()
+}
+
+/// Whether a phase ran: a line of `err` starts with its report (`geometry:`, …).
+fn ran(err: &str, phase: &str) -> bool {
+    err.lines().any(|l| l.starts_with(&format!("{phase}:")))
+}
+
+/// The phases a fit record lists, in order.
+fn phase_names(fit: &serde_json::Value) -> Vec<&str> {
+    fit["phases"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["phase"].as_str().unwrap())
+        .collect()
+}
+
 #[test]
 fn fit_a_small_basic_bundle_and_resume() {
     let dir = tempfile::tempdir().unwrap();
@@ -40,18 +61,11 @@ fn fit_a_small_basic_bundle_and_resume() {
     simulate_small_leaf(dir.path(), "4", "f3,b1");
     let mut owned = small_fit_args(dir.path(), "basic", "geometry=30,basic=15");
     owned.extend(["--truth".to_string(), d("truth.laminamat")]);
-    let fit_args: Vec<&str> = owned.iter().map(String::as_str).collect();
-    ok(&fit_args);
+    fit_stderr(&owned);
     let m = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(m.model, lamina_core::material::ModelKind::Basic);
     let fit = &m.fit;
-    let phases: Vec<&str> = fit["phases"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| p["phase"].as_str().unwrap())
-        .collect();
-    assert_eq!(phases, ["geometry", "basic"]);
+    assert_eq!(phase_names(fit), ["geometry", "basic"]);
     // Two held-out lights × four cameras.
     assert_eq!(fit["holdout"].as_array().unwrap().len(), 8);
     let rmse = fit["holdout_rmse"].as_f64().unwrap();
@@ -93,7 +107,7 @@ fn fit_a_small_basic_bundle_and_resume() {
         );
     }
     // A rerun resumes: both phases come from the checkpoint, the result is the same.
-    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
+    let err = fit_stderr(&owned);
     assert!(err.contains("resuming"), "{err}");
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.textures, m.textures);
@@ -108,17 +122,12 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
     simulate_small_leaf(dir.path(), "4", "f3");
     let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=15,layered=4");
-    let fit_args: Vec<&str> = owned.iter().map(String::as_str).collect();
-    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
+    let err = fit_stderr(&owned);
     assert!(err.contains("(chosen)"), "{err}");
     let m = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(m.model, lamina_core::material::ModelKind::Layered);
+    assert_eq!(phase_names(&m.fit), ["geometry", "basic", "layered"]);
     let phases = m.fit["phases"].as_array().unwrap();
-    let names: Vec<&str> = phases
-        .iter()
-        .map(|p| p["phase"].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["geometry", "basic", "layered"]);
     // The start: the basic fit's globals and the geometry phase's coarse ones, each
     // scored; the lower score is the one chosen.
     let start = &phases[2]["start"];
@@ -134,40 +143,38 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     let best = if e[1] < e[0] { 1 } else { 0 };
     assert_eq!(start["chosen"].as_u64(), Some(best), "{start}");
     // A rerun resumes the layered state and keeps the record of its start.
-    let err = String::from_utf8_lossy(&ok(&fit_args).stderr).into_owned();
+    let err = fit_stderr(&owned);
     assert!(err.contains("layered: resuming"), "{err}");
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.fit["phases"][2]["start"], *start);
     // Other layered settings redo the layered phase alone: the geometry and the basic
     // model come from the checkpoint.
-    let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=15,layered=6");
-    let more: Vec<&str> = owned.iter().map(String::as_str).collect();
-    let err = String::from_utf8_lossy(&ok(&more).stderr).into_owned();
-    let redone = |phase: &str| err.lines().any(|l| l.starts_with(phase));
+    let err = fit_stderr(&small_fit_args(
+        dir.path(),
+        "layered",
+        "geometry=30,basic=15,layered=6",
+    ));
     assert!(err.contains("layered settings changed"), "{err}");
-    assert!(!redone("geometry:") && !redone("basic:"), "{err}");
+    assert!(!ran(&err, "geometry") && !ran(&err, "basic"), "{err}");
     assert!(
         err.contains("(chosen)") && !err.contains("layered: resuming"),
         "{err}"
     );
     let six = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
+    assert_eq!(phase_names(&six.fit), ["geometry", "basic", "layered"]);
     let phases = six.fit["phases"].as_array().unwrap();
-    let names: Vec<&str> = phases
-        .iter()
-        .map(|p| p["phase"].as_str().unwrap())
-        .collect();
-    assert_eq!(names, ["geometry", "basic", "layered"]);
     assert_eq!(phases[2]["iterations"].as_u64(), Some(6));
     assert_eq!(phases[2]["losses"].as_array().unwrap().len(), 6);
     assert_eq!(phases[1], m.fit["phases"][1]);
     // Other basic settings redo the basic and the layered phases, not the geometry.
-    let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=16,layered=6");
-    let other: Vec<&str> = owned.iter().map(String::as_str).collect();
-    let err = String::from_utf8_lossy(&ok(&other).stderr).into_owned();
-    let redone = |phase: &str| err.lines().any(|l| l.starts_with(phase));
+    let err = fit_stderr(&small_fit_args(
+        dir.path(),
+        "layered",
+        "geometry=30,basic=16,layered=6",
+    ));
     assert!(err.contains("basic settings changed"), "{err}");
     assert!(
-        !redone("geometry:") && redone("basic:") && redone("layered:"),
+        !ran(&err, "geometry") && ran(&err, "basic") && ran(&err, "layered"),
         "{err}"
     );
     assert_eq!(again.textures, m.textures);

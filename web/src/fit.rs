@@ -19,7 +19,6 @@
 use lamina_core::bundle::io;
 use lamina_core::bundle::Bundle;
 use lamina_core::fit::albedo_init::{InitOptions, LayeredGlobals, TexelParams};
-use lamina_core::fit::basic::BasicFitOptions;
 use lamina_core::fit::layered::tiles::{
     assemble, bands, halo_for, Halo, MaterialTile, TileApply, TileCoordinator, TileFit,
     TilePartial, TileStep,
@@ -116,16 +115,11 @@ impl Prepared {
         let (b, m) = (read_bundle(bundle)?, read_material(material)?);
         let observations =
             tile_observations(&b, &m, rect, &Silent).map_err(|e| format!("fit start: {e}"))?;
-        // The albedos are re-solved under the fit's loss, as `lamina fit` does.
-        let basic_opts = BasicFitOptions {
-            loss: opts.loss,
-            ..Default::default()
-        };
         let starts = tile_starts(
             &m,
             &observations.0,
+            opts.loss,
             &InitOptions::default(),
-            &basic_opts,
             &StartOptions::default(),
             &Silent,
         )
@@ -319,10 +313,7 @@ pub fn choose(per_tile: &str) -> Result<String, String> {
             *a = *a + s.sums;
         }
     }
-    let errors: Vec<f64> = total
-        .iter()
-        .map(|s| s.relative_error().unwrap_or(f64::INFINITY))
-        .collect();
+    let errors: Vec<Option<f64>> = total.iter().map(ErrorSums::relative_error).collect();
     let chosen = if n == 0 {
         0
     } else {
@@ -333,7 +324,7 @@ pub fn choose(per_tile: &str) -> Result<String, String> {
         .map_or(Vec::new(), |t| t.iter().map(|s| s.globals).collect());
     json(&serde_json::json!({
         "chosen": chosen,
-        "relative_errors": errors.iter().map(|e| e.is_finite().then_some(*e)).collect::<Vec<_>>(),
+        "relative_errors": errors,
         "globals": globals,
     }))
 }

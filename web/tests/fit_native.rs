@@ -88,18 +88,7 @@ fn with_start_candidates(material: &[u8], own: BasicGlobals, coarse: BasicGlobal
 
 /// The start chosen over `tiles` tiles, and the tiles prepared.
 fn chosen_of(bundle: &[u8], material: &[u8], tiles: usize) -> (serde_json::Value, Vec<Prepared>) {
-    let rects: Vec<serde_json::Value> =
-        serde_json::from_str(&lamina_web::fit::tiles_json(material, tiles).unwrap()).unwrap();
-    let prepared: Vec<Prepared> = rects
-        .iter()
-        .map(|r| Prepared::new(bundle, material, &r.to_string(), OPTIONS).unwrap())
-        .collect();
-    let scores: Vec<serde_json::Value> = prepared
-        .iter()
-        .map(|p| serde_json::from_str(&p.scores().unwrap()).unwrap())
-        .collect();
-    let chosen = lamina_web::fit::choose(&serde_json::to_string(&scores).unwrap()).unwrap();
-    (serde_json::from_str(&chosen).unwrap(), prepared)
+    fitdata::prepare(bundle, material, &fitdata::rects(material, tiles), OPTIONS)
 }
 
 #[test]
@@ -145,13 +134,10 @@ fn the_page_chooses_the_start_lamina_fit_would() {
         Some(core.chosen as u64),
         "{whole}"
     );
-    for (e, c) in whole["relative_errors"]
-        .as_array()
-        .unwrap()
-        .iter()
+    for (e, c) in fitdata::f64s(&whole["relative_errors"])
+        .into_iter()
         .zip(&core.candidates)
     {
-        let e = e.as_f64().unwrap();
         assert!(
             (e - c.relative_error).abs() <= 1e-9 * c.relative_error,
             "{e} against {}",
@@ -161,12 +147,7 @@ fn the_page_chooses_the_start_lamina_fit_would() {
     // Split in two, the same choice: the coarse (good) globals, well apart.
     let (split, prepared) = chosen_of(&bundle, &sharp_own, 2);
     assert_eq!(split["chosen"].as_u64(), Some(1), "{split}");
-    let e: Vec<f64> = split["relative_errors"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let e = fitdata::f64s(&split["relative_errors"]);
     assert!(e[0] > 1.3 * e[1], "{split}");
     // The tiles then begin at the chosen globals.
     for p in prepared {

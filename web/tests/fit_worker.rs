@@ -94,12 +94,7 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
         step(&mut workers, &mut coord);
     }
     let p: serde_json::Value = serde_json::from_str(&ok(coord.progress())).unwrap();
-    let l: Vec<f64> = p["losses"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let l = fitdata::f64s(&p["losses"]);
     assert_eq!(l.len(), 6);
     assert!(l[5] < l[0], "losses {l:?}");
     let h: serde_json::Value = serde_json::from_str(&ok(workers[0].holdout(4))).unwrap();

@@ -209,36 +209,33 @@ pub fn choose_start(
     opts: &StartOptions,
     monitor: &dyn Monitor,
 ) -> Result<ChosenStart, FitError> {
-    let mut best: Option<(f64, usize, LayeredStart)> = None;
-    let mut candidates = Vec::new();
-    for (i, bf) in candidate_fits(obs, basic, alternatives, basic_opts, monitor)?
-        .iter()
-        .enumerate()
-    {
-        let start = albedo_mapping(bf, &opts.init, monitor)?;
-        let e = plain_relative_error(&start, obs, opts, monitor)?;
+    let (mut starts, mut candidates) = (Vec::new(), Vec::new());
+    for bf in candidate_fits(obs, basic, alternatives, basic_opts, monitor)? {
+        let start = albedo_mapping(&bf, &opts.init, monitor)?;
         candidates.push(StartCandidate {
             globals: bf.globals,
-            relative_error: e,
+            relative_error: plain_relative_error(&start, obs, opts, monitor)?,
         });
-        if best.as_ref().is_none_or(|(b, _, _)| e < *b) {
-            best = Some((e, i, start));
-        }
+        starts.push(start);
     }
-    let (_, chosen, start) = best.ok_or_else(|| FitError::Invalid("no layered start".into()))?;
+    let scores: Vec<Option<f64>> = candidates.iter().map(|c| Some(c.relative_error)).collect();
+    let chosen = lowest(&scores).ok_or_else(|| FitError::Invalid("no layered start".into()))?;
     Ok(ChosenStart {
-        start,
+        start: starts.swap_remove(chosen),
         chosen,
         candidates,
     })
 }
 
-/// The index of the lowest score (the earlier on ties), none if no score is finite.
-pub fn lowest(scores: &[f64]) -> Option<usize> {
+/// The index of the lowest score (the earlier on ties), none if no candidate has a finite
+/// one: the rule `choose_start` applies, and the page to its tiles' summed scores.
+pub fn lowest(scores: &[Option<f64>]) -> Option<usize> {
     let mut best: Option<(usize, f64)> = None;
-    for (i, &e) in scores.iter().enumerate() {
-        if e.is_finite() && best.is_none_or(|(_, b)| e < b) {
-            best = Some((i, e));
+    for (i, e) in scores.iter().enumerate() {
+        if let Some(e) = e.filter(|e| e.is_finite()) {
+            if best.is_none_or(|(_, b)| e < b) {
+                best = Some((i, e));
+            }
         }
     }
     best.map(|(i, _)| i)

@@ -601,8 +601,7 @@ pub fn run(args: Args) -> Result<()> {
                     rec["truth"] = texture_errors(&m, t);
                 }
             }
-            ck.phases
-                .retain(|p| p.get("phase").and_then(|v| v.as_str()) != Some("layered"));
+            drop_records(&mut ck, &["layered"]);
             ck.phases.push(rec);
             save_ck(&ck)?;
             m

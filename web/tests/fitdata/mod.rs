@@ -120,11 +120,23 @@ pub fn texels_and_width(infos: &[serde_json::Value]) -> (usize, usize) {
     (total, infos[0]["width"].as_u64().unwrap() as usize)
 }
 
-/// Starts a fit over `tiles` tiles and runs `n` steps of `options`.
-pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize) -> Run {
-    let rects: Vec<serde_json::Value> =
-        serde_json::from_str(&tiles_json(material, tiles).unwrap()).unwrap();
-    // The start, as the page chooses it: every tile scores the candidates, the sums pick.
+/// The numbers of a JSON array.
+pub fn f64s(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// The page's start over the tiles `rects`: every tile prepared (gathered, its candidates
+/// scored), the start chosen from the summed scores (`choose`'s JSON).
+pub fn prepare(
+    bundle: &[u8],
+    material: &[u8],
+    rects: &[serde_json::Value],
+    options: &str,
+) -> (serde_json::Value, Vec<Prepared>) {
     let prepared: Vec<Prepared> = rects
         .iter()
         .map(|r| Prepared::new(bundle, material, &r.to_string(), options).unwrap())
@@ -133,8 +145,20 @@ pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize
         .iter()
         .map(|p| serde_json::from_str(&p.scores().unwrap()).unwrap())
         .collect();
-    let chosen: serde_json::Value =
-        serde_json::from_str(&choose(&serde_json::to_string(&scores).unwrap()).unwrap()).unwrap();
+    let chosen = choose(&serde_json::to_string(&scores).unwrap()).unwrap();
+    (serde_json::from_str(&chosen).unwrap(), prepared)
+}
+
+/// The tiles of `material` over `n` workers (`tiles_json`).
+pub fn rects(material: &[u8], n: usize) -> Vec<serde_json::Value> {
+    serde_json::from_str(&tiles_json(material, n).unwrap()).unwrap()
+}
+
+/// Starts a fit over `tiles` tiles (the start chosen as the page chooses it) and runs `n`
+/// steps of `options`.
+pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize) -> Run {
+    let rects = rects(material, tiles);
+    let (chosen, prepared) = prepare(bundle, material, &rects, options);
     let candidate = chosen["chosen"].as_u64().unwrap() as usize;
     let mut sessions: Vec<Session> = prepared
         .into_iter()
@@ -175,14 +199,8 @@ pub fn run(bundle: &[u8], material: &[u8], tiles: usize, options: &str, n: usize
     )
     .unwrap();
     let p: serde_json::Value = serde_json::from_str(&coord.progress().unwrap()).unwrap();
-    let losses = p["losses"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
     Run {
-        losses,
+        losses: f64s(&p["losses"]),
         holdout: [h0, h1],
         material,
         sessions,

@@ -39,8 +39,8 @@ use crate::bundle::Bundle;
 use crate::fit::adam::Adam;
 use crate::fit::albedo_init::TexelParams;
 use crate::fit::albedo_init::{albedo_mapping, InitOptions, LayeredGlobals, LayeredStart};
-use crate::fit::basic::{BasicFit, BasicFitOptions, BasicGlobals};
-use crate::fit::loss::median_radiance;
+use crate::fit::basic::{BasicFitOptions, BasicGlobals};
+use crate::fit::loss::{median_radiance, LossKind};
 use crate::fit::obs::{gather, GatherOptions, Observations, TexelRect};
 use crate::fit::start::{candidate_fits, plain_error_sums, ErrorSums, StartOptions};
 use crate::fit::{check_cancel, pipeline, FitError, Monitor};
@@ -538,9 +538,8 @@ pub fn holdout_sums(
 }
 
 /// A tile of a refinement from a fitted material (`lamina fit`'s layered phase on the
-/// material's shape): the tile's training and held-out observations and its state. A
-/// basic material starts by albedo mapping (as `lamina fit`), a layered one from its own
-/// textures and globals.
+/// material's shape): the tile's training and held-out observations and its state, begun
+/// at the start the coordinator chose among [`tile_starts`] (as `lamina fit` chooses).
 pub struct MaterialTile {
     pub train: Observations,
     pub holdout: Observations,
@@ -608,30 +607,6 @@ pub fn recorded_alternatives(material: &Material) -> Vec<BasicGlobals> {
         .collect()
 }
 
-/// The candidate starts' basic fits of a basic material at the texels of `obs`
-/// ([`candidate_fits`]: its own, then re-solved at [`recorded_alternatives`]); none for
-/// a layered material, which starts from itself.
-fn material_candidates(
-    material: &Material,
-    obs: &Observations,
-    basic_opts: &BasicFitOptions,
-    monitor: &dyn Monitor,
-) -> Result<Vec<BasicFit>, FitError> {
-    match material.model {
-        ModelKind::Basic => {
-            let bfit = pipeline::basic_fit_of(material, obs)?;
-            candidate_fits(
-                obs,
-                &bfit,
-                &recorded_alternatives(material),
-                basic_opts,
-                monitor,
-            )
-        }
-        ModelKind::Layered => Ok(Vec::new()),
-    }
-}
-
 /// One candidate start of a split fit and its score's sums over a tile: the tiles' sums
 /// add up to the whole's ([`ErrorSums`]), and the coordinator starts every tile from the
 /// candidate with the lowest total ([`crate::fit::start::lowest`]), as `lamina fit` does.
@@ -641,31 +616,49 @@ pub struct StartScore {
     pub sums: ErrorSums,
 }
 
-/// A tile's candidate starts: for a basic material the albedo mappings of
-/// [`material_candidates`] with their scores, for a layered one its own parameters alone
-/// (nothing to choose, no scores).
+/// A tile's candidate starts: for a basic material the albedo mappings of its own globals
+/// and of the basic model re-solved at [`recorded_alternatives`]
+/// ([`crate::fit::start::candidate_fits`]) with their scores; for a layered one its own
+/// parameters alone (nothing to choose, no scores).
 pub struct TileStarts {
     pub starts: Vec<LayeredStart>,
     pub scores: Vec<StartScore>,
 }
 
-/// Every candidate start of `material` over the tile's observations `obs`, scored.
+/// Every candidate start of `material` over the tile's observations `obs`, scored; the
+/// albedos re-solved under `loss`, the fit's, as `lamina fit` does.
 pub fn tile_starts(
     material: &Material,
     obs: &Observations,
+    loss: LossKind,
     init: &InitOptions,
-    basic_opts: &BasicFitOptions,
     opts: &StartOptions,
     monitor: &dyn Monitor,
 ) -> Result<TileStarts, FitError> {
     if material.model == ModelKind::Layered {
+        let f = pipeline::layered_fit_of(material, obs)?;
         return Ok(TileStarts {
-            starts: vec![material_start(material, obs, 0, init, basic_opts, monitor)?],
+            starts: vec![LayeredStart {
+                globals: f.globals,
+                texels: f.texels,
+            }],
             scores: Vec::new(),
         });
     }
+    let basic_opts = BasicFitOptions {
+        loss,
+        ..Default::default()
+    };
+    let own = pipeline::basic_fit_of(material, obs)?;
+    let fits = candidate_fits(
+        obs,
+        &own,
+        &recorded_alternatives(material),
+        &basic_opts,
+        monitor,
+    )?;
     let (mut starts, mut scores) = (Vec::new(), Vec::new());
-    for bf in material_candidates(material, obs, basic_opts, monitor)? {
+    for bf in fits {
         let start = albedo_mapping(&bf, init, monitor)?;
         scores.push(StartScore {
             globals: bf.globals,
@@ -676,68 +669,9 @@ pub fn tile_starts(
     Ok(TileStarts { starts, scores })
 }
 
-/// The layered start of `material` at the observed texels of `obs`: for a basic material
-/// the albedo mapping of candidate `candidate` ([`tile_starts`]' order; 0 is its own
-/// globals), for a layered one its own textures and globals.
-pub fn material_start(
-    material: &Material,
-    obs: &Observations,
-    candidate: usize,
-    init: &InitOptions,
-    basic_opts: &BasicFitOptions,
-    monitor: &dyn Monitor,
-) -> Result<LayeredStart, FitError> {
-    match material.model {
-        ModelKind::Basic => {
-            let fits = material_candidates(material, obs, basic_opts, monitor)?;
-            let bf = fits.get(candidate).ok_or_else(|| {
-                FitError::Invalid(format!(
-                    "start candidate {candidate}: the material offers {}",
-                    fits.len()
-                ))
-            })?;
-            albedo_mapping(bf, init, monitor)
-        }
-        ModelKind::Layered => {
-            let f = pipeline::layered_fit_of(material, obs)?;
-            Ok(LayeredStart {
-                globals: f.globals,
-                texels: f.texels,
-            })
-        }
-    }
-}
-
 impl MaterialTile {
-    /// Gathers the tile's observations and starts its state.
-    /// `candidate` picks a basic material's start ([`material_start`]).
-    pub fn start(
-        bundle: &Bundle,
-        material: &Material,
-        rect: TexelRect,
-        opts: &LayeredFitOptions,
-        candidate: usize,
-        init: &InitOptions,
-        monitor: &dyn Monitor,
-    ) -> Result<Self, FitError> {
-        let (train, holdout) = tile_observations(bundle, material, rect, monitor)?;
-        // The albedos are re-solved under the fit's loss, as `lamina fit` does.
-        let basic_opts = BasicFitOptions {
-            loss: opts.loss,
-            ..Default::default()
-        };
-        let start = material_start(material, &train, candidate, init, &basic_opts, monitor)?;
-        let fit = TileFit::start(&train, rect, &start, opts, monitor)?;
-        Ok(Self {
-            train,
-            holdout,
-            fit,
-            globals: start.globals,
-        })
-    }
-
     /// Starts the state of a tile whose observations are gathered ([`tile_observations`])
-    /// at `start` (one of [`tile_starts`]).
+    /// at `start` (one of [`tile_starts`], the one the coordinator chose).
     pub fn begin(
         (train, holdout): (Observations, Observations),
         rect: TexelRect,

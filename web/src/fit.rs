@@ -138,14 +138,23 @@ impl Prepared {
         json(&self.starts.scores)
     }
 
+    /// Whether `candidate` names one of this tile's starts (the error names the count).
+    pub fn check_candidate(&self, candidate: usize) -> Result<(), String> {
+        let n = self.starts.starts.len();
+        if candidate < n {
+            Ok(())
+        } else {
+            Err(format!(
+                "fit start: candidate {candidate} of {n} (the candidates are 0 to {})",
+                n.saturating_sub(1)
+            ))
+        }
+    }
+
     /// Starts the tile at candidate `candidate` ([`choose`]'s).
     pub fn begin(self, candidate: usize) -> Result<Session, String> {
-        let n = self.starts.starts.len();
-        let start = self
-            .starts
-            .starts
-            .get(candidate)
-            .ok_or_else(|| format!("fit start: candidate {candidate} of {n}"))?;
+        self.check_candidate(candidate)?;
+        let start = &self.starts.starts[candidate];
         let tile = MaterialTile::begin(self.observations, self.rect, start, &self.opts, &Silent)
             .map_err(|e| format!("fit start: {e}"))?;
         Ok(Session {
@@ -505,6 +514,11 @@ pub mod bindings {
         }
         /// Starts the tile at candidate `candidate` (once).
         pub fn begin(&mut self, candidate: usize) -> Result<FitWorker, JsError> {
+            // A wrong index leaves the prepared tile as it was, so the page can retry.
+            match &self.p {
+                Some(p) => p.check_candidate(candidate).map_err(e)?,
+                None => return Err(JsError::new("this tile has already begun")),
+            }
             let p = self
                 .p
                 .take()

@@ -68,6 +68,9 @@ fn a_tiled_refinement_lowers_the_loss_resumes_and_exports() {
     assert!(Prepared::new(b"junk", &material, &tiles, OPTIONS).is_err());
     let rect = serde_json::from_str::<Vec<serde_json::Value>>(&tiles).unwrap()[0].to_string();
     let p = Prepared::new(&bundle, &material, &rect, OPTIONS).unwrap();
+    let e = p.check_candidate(5).unwrap_err();
+    assert!(e.contains("candidate 5 of 1"), "{e}");
+    assert!(p.check_candidate(0).is_ok());
     let e = p.begin(5).err().unwrap();
     assert!(e.contains("candidate 5 of 1"), "{e}");
     let _ = &mut run;

@@ -56,6 +56,9 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
     let chosen: serde_json::Value =
         serde_json::from_str(&ok(choose_start(&serde_json::to_string(&scores).unwrap()))).unwrap();
     let candidate = chosen["chosen"].as_u64().unwrap() as usize;
+    // A wrong index is an error that leaves the tile ready to begin.
+    assert!(prepared[0].begin(candidate + 10).is_err());
+    assert!(prepared[0].scores().is_ok());
     let mut workers: Vec<FitWorker> = prepared
         .iter_mut()
         .map(|p| ok(p.begin(candidate)))

@@ -197,41 +197,120 @@ impl BarMonitor {
     }
 }
 
+/// Every phase's settings, the command line's and the code's defaults together: built
+/// once, used by the phases and hashed into their checkpoint keys.
+struct PhaseOptions {
+    geometry: GeometryOptions,
+    basic: BasicFitOptions,
+    /// The layered start's albedo re-solution (its iterations unused).
+    start_basic: BasicFitOptions,
+    start: StartOptions,
+    gather: GatherOptions,
+    layered: LayeredFitOptions,
+}
+
+fn phase_options(args: &Args, it: &Iterations) -> PhaseOptions {
+    let mut geometry = GeometryOptions {
+        coarse_basic_iterations: 15,
+        ..Default::default()
+    };
+    // `geometry` is the refinement's total steps (detail stage included), spread over its
+    // stages as the defaults are.
+    let default_steps: usize = geometry
+        .refine
+        .stages
+        .iter()
+        .chain(&geometry.detail)
+        .map(|s| s.iterations)
+        .sum();
+    let scale = it.geometry as f64 / default_steps.max(1) as f64;
+    for s in geometry
+        .refine
+        .stages
+        .iter_mut()
+        .chain(&mut geometry.detail)
+    {
+        s.iterations = ((s.iterations as f64) * scale).round() as usize;
+    }
+    PhaseOptions {
+        geometry,
+        basic: BasicFitOptions {
+            iterations: it.basic,
+            loss: args.loss.into(),
+            ..Default::default()
+        },
+        start_basic: BasicFitOptions {
+            loss: args.loss.into(),
+            ..Default::default()
+        },
+        start: StartOptions::default(),
+        gather: GatherOptions::default(),
+        layered: LayeredFitOptions {
+            iterations: it.layered,
+            loss: args.loss.into(),
+            seed: args.seed,
+            ..Default::default()
+        },
+    }
+}
+
 /// What each phase's checkpointed result depends on, one key per phase: a rerun with
 /// other layered settings keeps the geometry and the basic model, one with other basic
-/// settings keeps the geometry.
+/// settings keeps the geometry. Each key hashes its phase's whole settings
+/// ([`PhaseOptions`], defaults included), so a build whose defaults differ redoes the
+/// phases they touch rather than resuming results made under others.
 struct Keys {
-    /// The bundle (FNV-1a over its manifest and a sample of its images' bytes), the
-    /// resolution and the geometry phase's iterations.
+    /// lamina's version, the bundle (its manifest and a sample of its images' bytes), the
+    /// resolution and the geometry phase's settings.
     geometry: String,
-    /// The loss and the basic phase's iterations.
+    /// The gather (the basic phase gathers on a resumed shape) and the basic phase's
+    /// settings.
     basic: String,
-    /// The loss (through the start's re-solved albedos and the layered loss), the seed and
-    /// the layered iterations (the learning rates' schedule depends on them).
+    /// The gather, the start's choice (its albedo re-solution and scores) and the layered
+    /// phase's settings (seed and iterations included: the learning rates' schedule
+    /// depends on them).
     layered: String,
 }
 
-fn keys(bundle: &Bundle, args: &Args, it: &Iterations) -> Result<Keys> {
+/// FNV-1a, 64 bits, as 16 hex digits.
+fn fnv1a(parts: &[&[u8]]) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for b in bytes {
+    for bytes in parts {
+        for b in *bytes {
             h ^= u64::from(*b);
             h = h.wrapping_mul(0x0100_0000_01b3);
         }
-    };
-    eat(&serde_json::to_vec(&bundle.manifest)?);
+    }
+    format!("{h:016x}")
+}
+
+fn keys(bundle: &Bundle, args: &Args, opts: &PhaseOptions) -> Result<Keys> {
+    let mut images = Vec::new();
     for img in &bundle.images {
         for p in img.data.iter().step_by(97) {
             for c in p {
-                eat(&c.to_le_bytes());
+                images.extend_from_slice(&c.to_le_bytes());
             }
         }
     }
-    eat(format!("{}|{}", args.resolution, it.geometry).as_bytes());
+    let geometry = format!(
+        "{}|{}|{:?}",
+        env!("CARGO_PKG_VERSION"),
+        args.resolution,
+        opts.geometry
+    );
     Ok(Keys {
-        geometry: format!("{h:016x}"),
-        basic: format!("{:?}|{}", args.loss, it.basic),
-        layered: format!("{:?}|{}|{}", args.loss, args.seed, it.layered),
+        geometry: fnv1a(&[
+            &serde_json::to_vec(&bundle.manifest)?,
+            &images,
+            geometry.as_bytes(),
+        ]),
+        basic: fnv1a(&[format!("{:?}|{:?}", opts.gather, opts.basic).as_bytes()]),
+        layered: fnv1a(&[format!(
+            "{:?}|{:?}|{:?}|{:?}",
+            opts.gather, opts.start_basic, opts.start, opts.layered
+        )
+        .as_bytes()]),
     })
 }
 
@@ -291,7 +370,8 @@ pub fn run(args: Args) -> Result<()> {
     let ck_dir = sibling(&args.out, ".checkpoint");
     let report = sibling(&args.out, ".report");
     std::fs::create_dir_all(&report).with_context(|| format!("creating {}", report.display()))?;
-    let keys = keys(&bundle, &args, &it)?;
+    let popts = phase_options(&args, &it);
+    let keys = keys(&bundle, &args, &popts)?;
     let ck_file = ck_dir.join("checkpoint.json");
     let mut ck = match std::fs::read(&ck_file) {
         Ok(bytes) if !args.restart => match serde_json::from_slice::<Checkpoint>(&bytes) {
@@ -346,25 +426,9 @@ pub fn run(args: Args) -> Result<()> {
         (h, m, None)
     } else {
         let t0 = Instant::now();
-        let mut gopts = GeometryOptions {
-            coarse_basic_iterations: 15,
-            ..Default::default()
-        };
-        // `geometry` is the refinement's total steps (detail stage included), spread
-        // over its stages as the defaults are.
-        let default_steps: usize = gopts
-            .refine
-            .stages
-            .iter()
-            .chain(&gopts.detail)
-            .map(|s| s.iterations)
-            .sum();
-        let scale = it.geometry as f64 / default_steps.max(1) as f64;
-        for s in gopts.refine.stages.iter_mut().chain(&mut gopts.detail) {
-            s.iterations = ((s.iterations as f64) * scale).round() as usize;
-        }
-        let g = pipeline::geometry_phase(&bundle, args.resolution, &gopts, &monitor)
-            .map_err(fit_err)?;
+        let gopts = &popts.geometry;
+        let g =
+            pipeline::geometry_phase(&bundle, args.resolution, gopts, &monitor).map_err(fit_err)?;
         monitor.clear();
         let secs = t0.elapsed().as_secs_f64();
         let range = pictures::height_range_mm(&g.height_mm, Some(&g.mask)).unwrap_or((0.0, 1.0));
@@ -452,11 +516,7 @@ pub fn run(args: Args) -> Result<()> {
         (io::read_material_path(&basic_path)?, None)
     } else {
         let t0 = Instant::now();
-        let opts = BasicFitOptions {
-            iterations: it.basic,
-            loss: args.loss.into(),
-            ..Default::default()
-        };
+        let opts = popts.basic;
         let start = ck.coarse_globals.unwrap_or_default();
         let (m, fit, obs) = pipeline::basic_phase(
             &bundle,
@@ -502,17 +562,12 @@ pub fn run(args: Args) -> Result<()> {
                     &height_mm,
                     &mask,
                     &pipeline::training_captures(&bundle),
-                    &GatherOptions::default(),
+                    &popts.gather,
                     &monitor,
                 )
                 .map_err(fit_err)?,
             };
-            let lopts = LayeredFitOptions {
-                iterations: it.layered,
-                loss: args.loss.into(),
-                seed: args.seed,
-                ..Default::default()
-            };
+            let lopts = popts.layered;
             let state_path = ck_dir.join("layered_state.json");
             let resumed = std::fs::read(&state_path)
                 .ok()
@@ -539,16 +594,12 @@ pub fn run(args: Args) -> Result<()> {
                     // error, in which a start's spikes count in full).
                     let bfit = pipeline::basic_fit_of(&basic, &obs).map_err(fit_err)?;
                     let alternatives: Vec<BasicGlobals> = ck.coarse_globals.into_iter().collect();
-                    let bopts = BasicFitOptions {
-                        loss: args.loss.into(),
-                        ..Default::default()
-                    };
                     let chosen = choose_start(
                         &obs,
                         &bfit,
                         &alternatives,
-                        &bopts,
-                        &StartOptions::default(),
+                        &popts.start_basic,
+                        &popts.start,
                         &monitor,
                     )
                     .map_err(fit_err)?;

@@ -1,6 +1,8 @@
 //! `wasm-bindgen-test` in headless Chromium: the bindings the page calls, without a GPU.
 
 #![cfg(target_arch = "wasm32")]
+// `#[wasm_bindgen_test]` functions are not `#[test]`s to clippy's allow-expect-in-tests.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use lamina_core::material::ModelKind;
 use wasm_bindgen_test::*;

@@ -74,7 +74,7 @@ class Tile {
 export function setupFit(app, showError) {
   const fit = {
     running: false, cancelled: false, iteration: 0, iterations: 0, losses: [], objective: [],
-    holdout: [], stepMs: [], workerMs: [], checkpoints: 0, workers: 0, phase: "idle", done: false,
+    holdout: [], stepMs: [], workerMs: [], checkpointMs: [], checkpoints: 0, workers: 0, phase: "idle", done: false,
     resumable: null, error: null, material: null, startedAt: 0,
   };
   app.fit = fit;
@@ -143,7 +143,10 @@ export function setupFit(app, showError) {
   }
 
   async function measureHoldout() {
-    const r = await Promise.all(tiles.map((t) => t.call("holdout", { samples: 8 })));
+    // Two paths per quarter and estimate: the score is unbiased at any count, and over
+    // ~10⁵ held-out observations 2 move it by < 1 % from 8 at a quarter of the cost
+    // (BENCHMARKS.md, "Refining a fit in the page").
+    const r = await Promise.all(tiles.map((t) => t.call("holdout", { samples: 2 })));
     const num = r.reduce((a, b) => a + b.num, 0), den = r.reduce((a, b) => a + b.den, 0);
     const n = r.reduce((a, b) => a + b.n, 0);
     if (n === 0 || den <= 0) { $("fit-holdout").textContent = "no held-out captures in this bundle"; return; }
@@ -201,9 +204,13 @@ export function setupFit(app, showError) {
       setPhase("refining", p.iteration, p.iterations);
       drawLoss();
       if (p.iteration % every === 0 || p.iteration === p.iterations) {
+        const c0 = performance.now();
         await measureHoldout();
+        const c1 = performance.now();
         await checkpoint();
+        const c2 = performance.now();
         await showInViewer();
+        fit.checkpointMs.push({ holdout: c1 - c0, save: c2 - c1, viewer: performance.now() - c2 });
       }
     }
     $("fit-cancel").disabled = true;
@@ -224,7 +231,7 @@ export function setupFit(app, showError) {
     if (!b || !m) { showError("Choose a capture bundle (.lamina) and a fitted material (.laminamat) to refine."); return; }
     showError("");
     stopWorkers();
-    Object.assign(fit, { cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), start: null });
+    Object.assign(fit, { cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], checkpointMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), start: null });
     try {
       const bundle = new Uint8Array(await b.arrayBuffer()), material = new Uint8Array(await m.arrayBuffer());
       const iterations = Math.max(1, +$("fit-iterations").value || 200);
@@ -268,7 +275,7 @@ export function setupFit(app, showError) {
       const ck = await dbGet("checkpoint");
       inputs = await dbGet("inputs");
       if (!ck || !inputs) throw new Error("no saved fit to resume");
-      Object.assign(fit, { cancelled: false, done: false, losses: ck.losses ?? [], holdout: ck.holdout ?? [], stepMs: [], workerMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: ck.iteration, start: ck.start ?? null });
+      Object.assign(fit, { cancelled: false, done: false, losses: ck.losses ?? [], holdout: ck.holdout ?? [], stepMs: [], workerMs: [], checkpointMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: ck.iteration, start: ck.start ?? null });
       tileRects = ck.rects;
       setPhase("preparing", 0, tileRects.length);
       await spawn(tileRects.length);

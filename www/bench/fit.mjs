@@ -40,7 +40,7 @@ try {
   const wall = (Date.now() - t0) / 1000;
   const r = await page.evaluate(() => {
     const f = window.lamina.fit;
-    return { error: f.error, workers: f.workers, prepareMs: f.prepareMs, stepMs: f.stepMs, workerMs: f.workerMs,
+    return { error: f.error, workers: f.workers, prepareMs: f.prepareMs, stepMs: f.stepMs, workerMs: f.workerMs, checkpointMs: f.checkpointMs,
       losses: f.losses, holdout: f.holdout, info: document.getElementById("fit-info").textContent,
       cores: navigator.hardwareConcurrency, endMs: f.endedAt - f.startedAt };
   });
@@ -51,6 +51,7 @@ try {
     bundle: path.basename(bundle), material: path.basename(material), iterations: +itArg, workers: r.workers,
     cores: r.cores, info: r.info, prepare_s: r.prepareMs / 1000, iteration_s: mean(r.stepMs) / 1000,
     worker_compute_s: perWorker, end_to_end_s: r.endMs / 1000, wall_s: wall,
+    checkpoint_s: ["holdout", "save", "viewer"].map((k) => mean(r.checkpointMs.map((c) => c[k])) / 1000),
     every: +(everyArg ?? itArg), loss_first: r.losses[0], loss_last: r.losses[r.losses.length - 1], holdout: r.holdout,
   }, null, 1));
 } finally {

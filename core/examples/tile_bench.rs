@@ -11,12 +11,10 @@
 //! table) and per-step times in seconds.
 
 use lamina_core::bundle::io;
-use lamina_core::fit::albedo_init::InitOptions;
 use lamina_core::fit::layered::tiles::{
-    bands, tile_observations, tile_starts, MaterialTile, TileCoordinator, TileFit,
+    bands, summed_start, PreparedTile, TileCoordinator, TileFit,
 };
 use lamina_core::fit::layered::LayeredFitOptions;
-use lamina_core::fit::start::{lowest, StartOptions};
 use lamina_core::fit::Silent;
 use std::time::Instant;
 
@@ -39,23 +37,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let t1 = Instant::now();
     // As a worker starts: gather, map and score the candidate starts, begin at the lowest
     // (of this tile's scores alone; the page sums every tile's).
-    let observations = tile_observations(&bundle, &material, rect, &Silent)?;
-    let starts = tile_starts(
-        &material,
-        &observations.0,
-        opts.loss,
-        &InitOptions::default(),
-        &StartOptions::default(),
-        &Silent,
-    )?;
-    let errors: Vec<_> = starts
-        .scores
-        .iter()
-        .map(|s| s.sums.relative_error())
-        .collect();
-    let chosen = lowest(&errors).unwrap_or(0);
-    let start = starts.starts.get(chosen).ok_or("no start candidate")?;
-    let mut tile = MaterialTile::begin(observations, rect, start, &opts, &Silent)?;
+    let prepared = PreparedTile::new(&bundle, &material, rect, opts.loss, &Silent)?;
+    let chosen = summed_start(std::slice::from_ref(&prepared.starts.scores))?.chosen;
+    let mut tile = prepared.begin(chosen, &opts, &Silent)?;
     let start = t1.elapsed().as_secs_f64();
     // The coordinator as for this tile alone (its numbers differ from the whole fit's, its
     // cost is negligible either way).

@@ -147,6 +147,7 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     assert!(err.contains("layered: resuming"), "{err}");
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.fit["phases"][2]["start"], *start);
+    assert_eq!(again.textures, m.textures);
     // Other layered settings redo the layered phase alone: the geometry and the basic
     // model come from the checkpoint.
     let err = fit_stderr(&small_fit_args(
@@ -177,7 +178,9 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
         !ran(&err, "geometry") && ran(&err, "basic") && ran(&err, "layered"),
         "{err}"
     );
-    assert_eq!(again.textures, m.textures);
+    let redone = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
+    assert_eq!(redone.fit["phases"][1]["iterations"].as_u64(), Some(16));
+    assert_eq!(redone.fit["phases"][0], m.fit["phases"][0]);
     ok(&["validate", &d("fit.laminamat")]);
 }
 

@@ -18,15 +18,14 @@
 
 use lamina_core::bundle::io;
 use lamina_core::bundle::Bundle;
-use lamina_core::fit::albedo_init::{InitOptions, LayeredGlobals, TexelParams};
+use lamina_core::fit::albedo_init::{LayeredGlobals, TexelParams};
 use lamina_core::fit::layered::tiles::{
     assemble, bands, halo_for, Halo, MaterialTile, TileApply, TileCoordinator, TileFit,
     TilePartial, TileStep,
 };
-use lamina_core::fit::layered::tiles::{tile_observations, tile_starts, StartScore, TileStarts};
+use lamina_core::fit::layered::tiles::{summed_start, PreparedTile, StartScore};
 use lamina_core::fit::layered::LayeredFitOptions;
-use lamina_core::fit::obs::{Observations, TexelRect};
-use lamina_core::fit::start::{lowest, ErrorSums, StartOptions};
+use lamina_core::fit::obs::TexelRect;
 use lamina_core::fit::Silent;
 use lamina_core::material::Material;
 
@@ -99,9 +98,7 @@ struct Info {
 /// fit`'s rule, `lamina_core::fit::start`) and starts every tile from it
 /// ([`Prepared::begin`]).
 pub struct Prepared {
-    observations: (Observations, Observations),
-    rect: TexelRect,
-    starts: TileStarts,
+    tile: PreparedTile,
     opts: LayeredFitOptions,
 }
 
@@ -113,49 +110,29 @@ impl Prepared {
         let opts = parse_options(options)?;
         let rect: TexelRect = parse("tile", rect)?;
         let (b, m) = (read_bundle(bundle)?, read_material(material)?);
-        let observations =
-            tile_observations(&b, &m, rect, &Silent).map_err(|e| format!("fit start: {e}"))?;
-        let starts = tile_starts(
-            &m,
-            &observations.0,
-            opts.loss,
-            &InitOptions::default(),
-            &StartOptions::default(),
-            &Silent,
-        )
-        .map_err(|e| format!("fit start: {e}"))?;
-        Ok(Self {
-            observations,
-            rect,
-            starts,
-            opts,
-        })
+        let tile = PreparedTile::new(&b, &m, rect, opts.loss, &Silent)
+            .map_err(|e| format!("fit start: {e}"))?;
+        Ok(Self { tile, opts })
     }
 
     /// The candidates' scores over this tile, JSON `[{"globals", "sums": {"residual",
     /// "photo"}}, …]` (empty for a layered material).
     pub fn scores(&self) -> Result<String, String> {
-        json(&self.starts.scores)
+        json(&self.tile.starts.scores)
     }
 
     /// Whether `candidate` names one of this tile's starts (the error names the count).
     pub fn check_candidate(&self, candidate: usize) -> Result<(), String> {
-        let n = self.starts.starts.len();
-        if candidate < n {
-            Ok(())
-        } else {
-            Err(format!(
-                "fit start: candidate {candidate} of {n} (the candidates are 0 to {})",
-                n.saturating_sub(1)
-            ))
-        }
+        self.tile
+            .check_candidate(candidate)
+            .map_err(|e| format!("fit start: {e}"))
     }
 
     /// Starts the tile at candidate `candidate` ([`choose`]'s).
     pub fn begin(self, candidate: usize) -> Result<Session, String> {
-        self.check_candidate(candidate)?;
-        let start = &self.starts.starts[candidate];
-        let tile = MaterialTile::begin(self.observations, self.rect, start, &self.opts, &Silent)
+        let tile = self
+            .tile
+            .begin(candidate, &self.opts, &Silent)
             .map_err(|e| format!("fit start: {e}"))?;
         Ok(Session {
             tile,
@@ -312,30 +289,7 @@ pub fn glb_of(material: &[u8]) -> Result<Vec<u8>, String> {
 /// material): candidate 0, which starts it from itself.
 pub fn choose(per_tile: &str) -> Result<String, String> {
     let tiles: Vec<Vec<StartScore>> = parse("start scores", per_tile)?;
-    let n = tiles.first().map_or(0, Vec::len);
-    if tiles.iter().any(|t| t.len() != n) {
-        return Err("start scores: the tiles offer different numbers of candidates".into());
-    }
-    let mut total = vec![ErrorSums::default(); n];
-    for t in &tiles {
-        for (a, s) in total.iter_mut().zip(t) {
-            *a = *a + s.sums;
-        }
-    }
-    let errors: Vec<Option<f64>> = total.iter().map(ErrorSums::relative_error).collect();
-    let chosen = if n == 0 {
-        0
-    } else {
-        lowest(&errors).ok_or("start scores: no candidate has a finite score")?
-    };
-    let globals: Vec<_> = tiles
-        .first()
-        .map_or(Vec::new(), |t| t.iter().map(|s| s.globals).collect());
-    json(&serde_json::json!({
-        "chosen": chosen,
-        "relative_errors": errors,
-        "globals": globals,
-    }))
+    json(&summed_start(&tiles).map_err(|e| e.to_string())?)
 }
 
 /// The coordinator's side (main thread): the globals, the tiles' borders, the reduction.
@@ -506,19 +460,18 @@ pub mod bindings {
                 p: Some(Prepared::new(bundle, material, rect, options).map_err(e)?),
             })
         }
+        fn prepared(&self) -> Result<&Prepared, JsError> {
+            self.p
+                .as_ref()
+                .ok_or_else(|| JsError::new("this tile has already begun"))
+        }
         pub fn scores(&self) -> Result<String, JsError> {
-            match &self.p {
-                Some(p) => p.scores().map_err(e),
-                None => Err(JsError::new("this tile has already begun")),
-            }
+            self.prepared()?.scores().map_err(e)
         }
         /// Starts the tile at candidate `candidate` (once).
         pub fn begin(&mut self, candidate: usize) -> Result<FitWorker, JsError> {
             // A wrong index leaves the prepared tile as it was, so the page can retry.
-            match &self.p {
-                Some(p) => p.check_candidate(candidate).map_err(e)?,
-                None => return Err(JsError::new("this tile has already begun")),
-            }
+            self.prepared()?.check_candidate(candidate).map_err(e)?;
             let p = self
                 .p
                 .take()

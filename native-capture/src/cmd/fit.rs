@@ -201,9 +201,9 @@ impl BarMonitor {
 /// once, used by the phases and hashed into their checkpoint keys.
 struct PhaseOptions {
     geometry: GeometryOptions,
+    /// The basic phase's, and the layered start's albedo re-solution under it
+    /// (`fit::start::candidate_fits` holds its globals, so its iterations do not enter).
     basic: BasicFitOptions,
-    /// The layered start's albedo re-solution (its iterations unused).
-    start_basic: BasicFitOptions,
     start: StartOptions,
     gather: GatherOptions,
     layered: LayeredFitOptions,
@@ -239,10 +239,6 @@ fn phase_options(args: &Args, it: &Iterations) -> PhaseOptions {
             loss: args.loss.into(),
             ..Default::default()
         },
-        start_basic: BasicFitOptions {
-            loss: args.loss.into(),
-            ..Default::default()
-        },
         start: StartOptions::default(),
         gather: GatherOptions::default(),
         layered: LayeredFitOptions {
@@ -266,51 +262,51 @@ struct Keys {
     /// The gather (the basic phase gathers on a resumed shape) and the basic phase's
     /// settings.
     basic: String,
-    /// The gather, the start's choice (its albedo re-solution and scores) and the layered
-    /// phase's settings (seed and iterations included: the learning rates' schedule
-    /// depends on them).
+    /// The start's scoring and the layered phase's settings (seed and iterations
+    /// included: the learning rates' schedule depends on them). What the basic key covers
+    /// (the gather, the start's albedo re-solution) redoes the layered phase with the basic.
     layered: String,
 }
 
-/// FNV-1a, 64 bits, as 16 hex digits.
-fn fnv1a(parts: &[&[u8]]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for bytes in parts {
-        for b in *bytes {
-            h ^= u64::from(*b);
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
+/// FNV-1a, 64 bits.
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
     }
-    format!("{h:016x}")
+    fn eat(mut self, bytes: &[u8]) -> Self {
+        for b in bytes {
+            self.0 ^= u64::from(*b);
+            self.0 = self.0.wrapping_mul(0x0100_0000_01b3);
+        }
+        self
+    }
+    fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
 }
 
 fn keys(bundle: &Bundle, args: &Args, opts: &PhaseOptions) -> Result<Keys> {
-    let mut images = Vec::new();
+    let mut h = Fnv::new().eat(&serde_json::to_vec(&bundle.manifest)?);
     for img in &bundle.images {
         for p in img.data.iter().step_by(97) {
             for c in p {
-                images.extend_from_slice(&c.to_le_bytes());
+                h = h.eat(&c.to_le_bytes());
             }
         }
     }
-    let geometry = format!(
+    let settings = format!(
         "{}|{}|{:?}",
         env!("CARGO_PKG_VERSION"),
         args.resolution,
         opts.geometry
     );
+    let of = |text: String| Fnv::new().eat(text.as_bytes()).hex();
     Ok(Keys {
-        geometry: fnv1a(&[
-            &serde_json::to_vec(&bundle.manifest)?,
-            &images,
-            geometry.as_bytes(),
-        ]),
-        basic: fnv1a(&[format!("{:?}|{:?}", opts.gather, opts.basic).as_bytes()]),
-        layered: fnv1a(&[format!(
-            "{:?}|{:?}|{:?}|{:?}",
-            opts.gather, opts.start_basic, opts.start, opts.layered
-        )
-        .as_bytes()]),
+        geometry: h.eat(settings.as_bytes()).hex(),
+        basic: of(format!("{:?}|{:?}", opts.gather, opts.basic)),
+        layered: of(format!("{:?}|{:?}", opts.start, opts.layered)),
     })
 }
 
@@ -598,7 +594,7 @@ pub fn run(args: Args) -> Result<()> {
                         &obs,
                         &bfit,
                         &alternatives,
-                        &popts.start_basic,
+                        &popts.basic,
                         &popts.start,
                         &monitor,
                     )

@@ -42,7 +42,7 @@ use crate::fit::albedo_init::{albedo_mapping, InitOptions, LayeredGlobals, Layer
 use crate::fit::basic::{BasicFitOptions, BasicGlobals};
 use crate::fit::loss::{median_radiance, LossKind};
 use crate::fit::obs::{gather, GatherOptions, Observations, TexelRect};
-use crate::fit::start::{candidate_fits, plain_error_sums, ErrorSums, StartOptions};
+use crate::fit::start::{candidate_fits, lowest, plain_error_sums, ErrorSums, StartOptions};
 use crate::fit::{check_cancel, pipeline, FitError, Monitor};
 use crate::layered::walk::{Estimator, WalkConfig};
 use crate::material::{Material, ModelKind};
@@ -539,7 +539,8 @@ pub fn holdout_sums(
 
 /// A tile of a refinement from a fitted material (`lamina fit`'s layered phase on the
 /// material's shape): the tile's training and held-out observations and its state, begun
-/// at the start the coordinator chose among [`tile_starts`] (as `lamina fit` chooses).
+/// ([`PreparedTile::begin`]) at the start the coordinator chose among [`tile_starts`] (as
+/// `lamina fit` chooses).
 pub struct MaterialTile {
     pub train: Observations,
     pub holdout: Observations,
@@ -669,25 +670,120 @@ pub fn tile_starts(
     Ok(TileStarts { starts, scores })
 }
 
-impl MaterialTile {
-    /// Starts the state of a tile whose observations are gathered ([`tile_observations`])
-    /// at `start` (one of [`tile_starts`], the one the coordinator chose).
-    pub fn begin(
-        (train, holdout): (Observations, Observations),
+/// A tile gathered and its candidate starts scored, not yet begun: what every worker of a
+/// split fit does before the coordinator picks the start over all tiles
+/// ([`summed_start`]).
+pub struct PreparedTile {
+    pub train: Observations,
+    pub holdout: Observations,
+    pub rect: TexelRect,
+    pub starts: TileStarts,
+}
+
+impl PreparedTile {
+    /// Gathers the tile `rect` of `bundle` on `material`'s shape ([`tile_observations`])
+    /// and maps and scores its candidate starts ([`tile_starts`] at the default mapping
+    /// and scoring settings, as `lamina fit`; the albedos re-solved under `loss`).
+    pub fn new(
+        bundle: &Bundle,
+        material: &Material,
         rect: TexelRect,
-        start: &LayeredStart,
-        opts: &LayeredFitOptions,
+        loss: LossKind,
         monitor: &dyn Monitor,
     ) -> Result<Self, FitError> {
-        let fit = TileFit::start(&train, rect, start, opts, monitor)?;
+        let (train, holdout) = tile_observations(bundle, material, rect, monitor)?;
+        let starts = tile_starts(
+            material,
+            &train,
+            loss,
+            &InitOptions::default(),
+            &StartOptions::default(),
+            monitor,
+        )?;
         Ok(Self {
             train,
             holdout,
+            rect,
+            starts,
+        })
+    }
+
+    /// Whether `candidate` names one of the tile's starts (the error names the count).
+    pub fn check_candidate(&self, candidate: usize) -> Result<(), FitError> {
+        let n = self.starts.starts.len();
+        if candidate < n {
+            Ok(())
+        } else {
+            Err(FitError::Invalid(format!(
+                "candidate {candidate} of {n} (the candidates are 0 to {})",
+                n.saturating_sub(1)
+            )))
+        }
+    }
+
+    /// Starts the tile's state at candidate `candidate` (the coordinator's choice).
+    pub fn begin(
+        self,
+        candidate: usize,
+        opts: &LayeredFitOptions,
+        monitor: &dyn Monitor,
+    ) -> Result<MaterialTile, FitError> {
+        self.check_candidate(candidate)?;
+        let start = &self.starts.starts[candidate];
+        let fit = TileFit::start(&self.train, self.rect, start, opts, monitor)?;
+        Ok(MaterialTile {
+            train: self.train,
+            holdout: self.holdout,
             fit,
             globals: start.globals,
         })
     }
+}
 
+/// The start every tile of a split fit takes ([`summed_start`]).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SummedStart {
+    /// The candidate (0 when there are none: a layered material starts from itself).
+    pub chosen: usize,
+    /// Per candidate, the relative error of its sums over every tile.
+    pub relative_errors: Vec<Option<f64>>,
+    pub globals: Vec<BasicGlobals>,
+}
+
+/// Sums each candidate's scores over the tiles (`per_tile`: every tile's
+/// [`TileStarts::scores`]) and picks the lowest total ([`crate::fit::start::lowest`], the
+/// rule `lamina fit` applies to the whole).
+pub fn summed_start(per_tile: &[Vec<StartScore>]) -> Result<SummedStart, FitError> {
+    let n = per_tile.first().map_or(0, Vec::len);
+    if per_tile.iter().any(|t| t.len() != n) {
+        return Err(FitError::Invalid(
+            "start scores: the tiles offer different numbers of candidates".into(),
+        ));
+    }
+    let mut total = vec![ErrorSums::default(); n];
+    for t in per_tile {
+        for (a, s) in total.iter_mut().zip(t) {
+            *a = *a + s.sums;
+        }
+    }
+    let relative_errors: Vec<Option<f64>> = total.iter().map(ErrorSums::relative_error).collect();
+    let chosen = if n == 0 {
+        0
+    } else {
+        lowest(&relative_errors).ok_or_else(|| {
+            FitError::Invalid("start scores: no candidate has a finite score".into())
+        })?
+    };
+    Ok(SummedStart {
+        chosen,
+        relative_errors,
+        globals: per_tile
+            .first()
+            .map_or(Vec::new(), |t| t.iter().map(|s| s.globals).collect()),
+    })
+}
+
+impl MaterialTile {
     /// Gathers the tile's observations again and takes up a checkpointed state.
     pub fn resume(
         bundle: &Bundle,

@@ -10,6 +10,8 @@ echo "== format"
 cargo fmt --all -- --check
 echo "== clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "== docs (broken or private intra-doc links are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked -q
 echo "== core for wasm32-unknown-unknown"
 cargo build -p lamina-core --no-default-features --target wasm32-unknown-unknown --locked
 cargo build -p lamina-web --target wasm32-unknown-unknown --locked

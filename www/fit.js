@@ -226,12 +226,21 @@ export function setupFit(app, showError) {
     fit.done = !fit.cancelled;
   }
 
+  // A run's state, cleared for a fresh start or restored from a checkpoint (`carried`: the
+  // loss and held-out curves, the iteration resumed from and the chosen start).
+  function resetRun(carried) {
+    Object.assign(fit, {
+      cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], checkpointMs: [],
+      error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: null, start: null,
+    }, carried);
+  }
+
   async function start() {
     const b = $("fit-bundle").files[0], m = $("fit-material").files[0];
     if (!b || !m) { showError("Choose a capture bundle (.lamina) and a fitted material (.laminamat) to refine."); return; }
     showError("");
     stopWorkers();
-    Object.assign(fit, { cancelled: false, done: false, losses: [], holdout: [], stepMs: [], workerMs: [], checkpointMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), start: null });
+    resetRun({});
     try {
       const bundle = new Uint8Array(await b.arrayBuffer()), material = new Uint8Array(await m.arrayBuffer());
       const iterations = Math.max(1, +$("fit-iterations").value || 200);
@@ -275,7 +284,7 @@ export function setupFit(app, showError) {
       const ck = await dbGet("checkpoint");
       inputs = await dbGet("inputs");
       if (!ck || !inputs) throw new Error("no saved fit to resume");
-      Object.assign(fit, { cancelled: false, done: false, losses: ck.losses ?? [], holdout: ck.holdout ?? [], stepMs: [], workerMs: [], checkpointMs: [], error: null, material: null, materialAt: -1, startedAt: performance.now(), resumedFrom: ck.iteration, start: ck.start ?? null });
+      resetRun({ losses: ck.losses ?? [], holdout: ck.holdout ?? [], resumedFrom: ck.iteration, start: ck.start ?? null });
       tileRects = ck.rects;
       setPhase("preparing", 0, tileRects.length);
       await spawn(tileRects.length);

@@ -1,7 +1,7 @@
 //! Fits in the browser: `lamina-core`'s layered phase split by texture tiles
 //! ([`lamina_core::fit::layered::tiles`]) behind a step-wise API. Each dedicated Web
-//! Worker holds one [`FitWorker`] (its own wasm instance, its tile's observations and
-//! state); the page's main thread holds the [`FitCoordinator`] (the globals, a few numbers
+//! Worker holds one `FitWorker` (its own wasm instance, its tile's observations and
+//! state); the page's main thread holds the `FitCoordinator` (the globals, a few numbers
 //! per step) and only passes messages. Nothing is shared between workers: the coupling
 //! terms travel in the messages (the normaliser and the globals' gradient summed by the
 //! coordinator, a one-texel halo of the neighbours' textures for TV).

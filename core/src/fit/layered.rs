@@ -17,7 +17,7 @@
 //! every texel, where `p_oc = ¼ Σ_q F_c(wi_q, wo_q) · E_qc` is the prediction, the mean
 //! over the texel's four quarters (`obs`, "Four frames per texel"), and `F` the layered
 //! BSDF (the expectation of the estimator at `max_bounces`). Each path is sampled in a
-//! quarter drawn uniformly and weighted by its `E` ([`pick_frame`]), an unbiased estimate
+//! quarter drawn uniformly and weighted by its `E` (`pick_frame`), an unbiased estimate
 //! of `p`. Each step estimates its gradient without bias: per observation and channel,
 //! the `samples` paths are split into two independent halves `A` and `B`, each giving an
 //! estimate `p̂` and its parameter derivatives `∂p̂` (forward mode along fixed paths,
@@ -44,7 +44,7 @@
 //! use [`TexDual`] (the interfaces' ratios are then exact sampling weights and are not
 //! re-evaluated); only a random fraction `globals_fraction` of the texels per step
 //! carries the nine-parameter derivatives that the globals need (rescaled by its
-//! inverse). Texels run in parallel ([`crate::par`]).
+//! inverse). Texels run in parallel (`crate::par`).
 //!
 //! Measured (test profile, this 2-core machine while shared, load ≈ 4): one path costs
 //! ≈ 1.0 µs as `f64`, 1.65 µs with [`TexDual`], 4 µs with the nine-parameter dual; at
@@ -337,7 +337,7 @@ fn texels_of(ta: &[f64], tt: &[f64]) -> Vec<TexelParams> {
 }
 
 /// The estimator's running mean and single-path variance per channel of one observation's
-/// prediction `F · E` (each path in a random quarter of the texel, [`pick_frame`]) — the
+/// prediction `F · E` (each path in a random quarter of the texel, `pick_frame`) — the
 /// loss weights' source.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ObsStat {

@@ -49,7 +49,7 @@
 //! once ended 0.31 mm above the truth with its shape about that offset right to 0.025 mm
 //! rms, where the loss itself was 40 % lower 0.3 mm down. So each stage ends with a 1-D
 //! search over a global offset of its heights, on the same loss (spring included),
-//! visibility held ([`offset_search`]: a few loss evaluations, each about a fifth of a
+//! visibility held (`offset_search`: a few loss evaluations, each about a fifth of a
 //! step).
 //!
 //! # An optional spring to the initial shape

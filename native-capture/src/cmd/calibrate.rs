@@ -33,6 +33,8 @@ pub enum What {
     Import(ImportArgs),
 }
 
+// The help texts show JSON (`[r,g,b]`), not intra-doc links.
+#[allow(rustdoc::broken_intra_doc_links)]
 #[derive(clap::Args)]
 pub struct ColorArgs {
     /// Rig file to update.
@@ -58,6 +60,8 @@ pub struct ColorArgs {
     pub reference: Option<PathBuf>,
 }
 
+// The help texts show JSON (`[r,g,b]`), not intra-doc links.
+#[allow(rustdoc::broken_intra_doc_links)]
 #[derive(clap::Args)]
 pub struct GrayArgs {
     #[arg(long)]

@@ -91,6 +91,15 @@ fn fit_a_small_basic_bundle_and_resume() {
         floor >= 0.0 && floor < converged,
         "truth {floor} against the fit's {converged}"
     );
+    // The fit against the truth has neither the photos' noise nor the renders': its
+    // square and the floor's add up to about the fit's converged square (the fit's error
+    // and the photos' noise are independent), so it lies below the fit's converged error.
+    let to_truth = fit["truth_holdout"]["fit_rmse_to_truth"].as_f64().unwrap();
+    assert!(
+        to_truth > 0.0 && to_truth < converged,
+        "the fit against the truth {to_truth}, against the photos {converged}"
+    );
+    assert_eq!(fit["truth_holdout"]["holdout"].as_array().unwrap().len(), 8);
     assert!(fit["losses"].as_array().unwrap().len() > 1);
     let geo = &fit["phases"][0]["truth"];
     assert!(geo["mask_iou"].as_f64().unwrap() > 0.9, "{geo}");

@@ -532,6 +532,27 @@ pub struct HoldoutError {
     pub error_map: FloatImage,
 }
 
+/// A held-out capture of a simulated bundle: the truth's own error and the fit's render
+/// against the truth's ([`holdout_errors_with_truth`]).
+#[derive(Clone, Debug)]
+pub struct TruthHoldout {
+    pub capture: usize,
+    pub camera: String,
+    pub light: String,
+    /// The truth's converged error against the photo
+    /// ([`HoldoutError::relative_rmse_converged`] of the truth): the floor the photo's own
+    /// noise sets.
+    pub floor_converged: f64,
+    /// `√(Σ (F̄ − T̄)² / Σ T̄²)` over the camera's mask: the fitted material's converged
+    /// render `F̄` against the truth's `T̄`, what the fit predicts under this light with
+    /// neither the photo's noise nor the renders' in it. Estimated from the two renders
+    /// of each, `A` and `B` (the same two random streams for both materials):
+    /// `Σ (F_A − T_A)(F_B − T_B) / Σ T_A T_B`, each sum unbiased because the streams are
+    /// independent (and the common numbers within a stream cancel most of the noise of
+    /// the differences). Negative estimates count as 0.
+    pub relative_rmse_to_truth: f64,
+}
+
 /// Render every held-out capture of `bundle` with `material` (image space, `model.md`'s
 /// measurement model: the same renderer as `lamina render`) and compare. Each camera is
 /// rendered twice, with independent random numbers ([`HoldoutError::relative_rmse_converged`]),
@@ -544,14 +565,28 @@ pub fn holdout_errors(
     opts: &RenderOptions,
     cancel: &AtomicBool,
 ) -> Result<Vec<HoldoutError>, RenderError> {
+    Ok(holdout_errors_with_truth(bundle, material, None, opts, cancel)?.0)
+}
+
+/// [`holdout_errors`], and with the ground truth of a simulated bundle also its renders
+/// of the same captures and streams: the truth's own floor and the fit against the truth
+/// ([`TruthHoldout`], empty without a truth). One camera's renders at a time.
+pub fn holdout_errors_with_truth(
+    bundle: &Bundle,
+    material: &Material,
+    truth: Option<&Material>,
+    opts: &RenderOptions,
+    cancel: &AtomicBool,
+) -> Result<(Vec<HoldoutError>, Vec<TruthHoldout>), RenderError> {
     let scene = Scene::new(material)?;
+    let truth_scene = truth.map(Scene::new).transpose()?;
     let m = &bundle.manifest;
     let with_seed = |salt: u64| RenderOptions {
         seed: opts.seed ^ salt,
         ..*opts
     };
     let (first, second) = (with_seed(0x401d_0a7a), with_seed(0x401d_0b7b));
-    let mut out = Vec::new();
+    let (mut out, mut against) = (Vec::new(), Vec::new());
     for cam in &m.cameras {
         let caps: Vec<usize> = (0..m.captures.len())
             .filter(|&k| m.captures[k].holdout && m.captures[k].camera == cam.id)
@@ -567,12 +602,34 @@ pub fn holdout_errors(
                 })
             })
             .collect::<Result<_, _>>()?;
-        let a = scene.render_camera(cam, &lights, &first, &AtomicUsize::new(0), cancel)?;
-        let b = scene.render_camera(cam, &lights, &second, &AtomicUsize::new(0), cancel)?;
+        let render = |sc: &Scene, o: &RenderOptions| {
+            sc.render_camera(cam, &lights, o, &AtomicUsize::new(0), cancel)
+        };
+        let a = render(&scene, &first)?;
+        let b = render(&scene, &second)?;
+        let truth_renders = match &truth_scene {
+            Some(ts) => Some((render(ts, &first)?, render(ts, &second)?)),
+            None => None,
+        };
         let cmask = bundle.masks.get(&cam.id);
         let inside = |p: usize| cmask.is_none_or(|mk| mk.data.get(p).is_some_and(|&v| v >= 128));
         for (n, &k) in caps.iter().enumerate() {
-            let e = compare(&bundle.images[k], &a.images[n], &b.images[n], inside);
+            let photo = &bundle.images[k];
+            let e = compare(photo, &a.images[n], &b.images[n], inside);
+            if let Some((ta, tb)) = &truth_renders {
+                let floor = compare(photo, &ta.images[n], &tb.images[n], inside);
+                against.push(TruthHoldout {
+                    capture: k,
+                    camera: cam.id.clone(),
+                    light: m.captures[k].light.clone(),
+                    floor_converged: floor.relative_rmse_converged,
+                    relative_rmse_to_truth: to_truth(
+                        [&a.images[n], &b.images[n]],
+                        [&ta.images[n], &tb.images[n]],
+                        inside,
+                    ),
+                });
+            }
             out.push(HoldoutError {
                 capture: k,
                 camera: cam.id.clone(),
@@ -583,7 +640,28 @@ pub fn holdout_errors(
             });
         }
     }
-    Ok(out)
+    Ok((out, against))
+}
+
+/// [`TruthHoldout::relative_rmse_to_truth`] of the fit's renders `f` against the truth's
+/// `t` (stream A, stream B) over the pixels where `inside` holds.
+fn to_truth(f: [&RgbImage; 2], t: [&RgbImage; 2], inside: impl Fn(usize) -> bool) -> f64 {
+    let (mut cross, mut den) = (0.0f64, 0.0f64);
+    for p in 0..t[0].data.len() {
+        if !inside(p) {
+            continue;
+        }
+        for c in 0..3 {
+            let v = |img: &RgbImage| f64::from(img.data[p][c]);
+            cross += (v(f[0]) - v(t[0])) * (v(f[1]) - v(t[1]));
+            den += v(t[0]) * v(t[1]);
+        }
+    }
+    if den > 0.0 {
+        (cross.max(0.0) / den).sqrt()
+    } else {
+        0.0
+    }
 }
 
 /// A photo against two independent renders of it.
@@ -696,6 +774,38 @@ mod tests {
         // Outside the mask nothing counts.
         let none = compare(&photo, &a, &b, |_| false);
         assert_eq!(none.relative_rmse_converged, 0.0);
+    }
+
+    /// The fit's converged render 10 % above the truth's, each render with independent
+    /// uniform noise of standard deviation 0.3 (none shared between the streams): the
+    /// estimate is `0.1` within four standard errors of the cross sum's mean over the
+    /// 3 · 20 000 values (the denominator's own noise is far smaller: its terms have
+    /// mean 1 and variance `(1 + σ²)² − 1`, within 0.02 % here).
+    #[test]
+    fn the_fit_against_the_truth_leaves_out_both_renders_noise() {
+        use crate::math::Sampler;
+        let (w, h) = (200, 100);
+        let mut rng = Sampler::new(11, 0);
+        let half = 0.3 * 3f64.sqrt();
+        let mut noisy = |mean: f64| RgbImage {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|_| [0; 3].map(|_| (mean + half * (2.0 * rng.next_f64() - 1.0)) as f32))
+                .collect(),
+        };
+        let (fa, fb, ta, tb) = (noisy(1.1), noisy(1.1), noisy(1.0), noisy(1.0));
+        let e = to_truth([&fa, &fb], [&ta, &tb], |_| true);
+        let n = (3 * w * h) as f64;
+        // One cross term (0.1 + δ_A)(0.1 + δ_B), δ the difference of two renders' noise
+        // (variance 2σ²): variance (0.01 + 2σ²)² − 0.01².
+        let s2 = 2.0 * 0.09;
+        let se = (((0.01 + s2) * (0.01 + s2) - 1e-4) / n).sqrt();
+        assert!((e * e - 0.01).abs() < 4.0 * se, "{}", e * e);
+        // The truth against itself: nothing to predict.
+        assert!(to_truth([&ta, &tb], [&ta, &tb], |_| true) == 0.0);
+        // Outside the mask nothing counts.
+        assert_eq!(to_truth([&fa, &fb], [&ta, &tb], |_| false), 0.0);
     }
 
     #[test]

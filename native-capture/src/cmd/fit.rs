@@ -665,7 +665,11 @@ pub fn run(args: Args) -> Result<()> {
             max_bounces: 32,
         },
     };
-    let hold = pipeline::holdout_errors(&bundle, &material, &ropts, &stop)?;
+    // With a ground truth (a simulated bundle) the truth is rendered with the same
+    // streams: its own error is the floor these photos set, and the fit against it is
+    // the prediction's error without any noise.
+    let (hold, against_truth) =
+        pipeline::holdout_errors_with_truth(&bundle, &material, truth.as_ref(), &ropts, &stop)?;
     let mut holdout = Vec::new();
     for e in &hold {
         let pic = colormap::error_map_picture(&e.error_map, 0.25);
@@ -690,24 +694,39 @@ pub fn run(args: Args) -> Result<()> {
     }
     let holdout_rmse = mean_of(&hold, |e| e.relative_rmse);
     let holdout_rmse_converged = mean_of(&hold, |e| e.relative_rmse_converged);
-    // With a ground truth, the floor these photos set: the truth's own converged error.
-    let truth_holdout = match &truth {
-        Some(t) if !hold.is_empty() => {
-            let floor = pipeline::holdout_errors(&bundle, t, &ropts, &stop)?;
-            let per: Vec<_> = floor
-                .iter()
-                .map(|e| json!({"camera": e.camera, "light": e.light, "relative_rmse_converged": e.relative_rmse_converged}))
-                .collect();
-            let mean = mean_of(&floor, |e| e.relative_rmse_converged);
-            if let Some(m) = mean {
-                eprintln!(
-                    "held out, the truth itself: {:.2} % converged (the photos' noise)",
-                    100.0 * m
-                );
-            }
-            json!({"holdout": per, "holdout_rmse_converged": mean})
+    let truth_holdout = if against_truth.is_empty() {
+        serde_json::Value::Null
+    } else {
+        let per: Vec<_> = against_truth
+            .iter()
+            .map(|e| {
+                json!({
+                    "camera": e.camera,
+                    "light": e.light,
+                    "relative_rmse_converged": e.floor_converged,
+                    "fit_relative_rmse_to_truth": e.relative_rmse_to_truth,
+                })
+            })
+            .collect();
+        let floor = mean_of(&against_truth, |e| e.floor_converged);
+        let to_truth = mean_of(&against_truth, |e| e.relative_rmse_to_truth);
+        for e in &against_truth {
+            eprintln!(
+                "held out {}_{}: the fit against the truth {:.2} %, the truth against the photo {:.2} %",
+                e.camera,
+                e.light,
+                100.0 * e.relative_rmse_to_truth,
+                100.0 * e.floor_converged
+            );
         }
-        _ => serde_json::Value::Null,
+        if let (Some(f), Some(t)) = (floor, to_truth) {
+            eprintln!(
+                "held out, the truth itself: {:.2} % converged (the photos' noise); the fit against the truth: {:.2} %",
+                100.0 * f,
+                100.0 * t
+            );
+        }
+        json!({"holdout": per, "holdout_rmse_converged": floor, "fit_rmse_to_truth": to_truth})
     };
     let last_losses = ck
         .phases
@@ -756,10 +775,7 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// The mean of `f` over held-out errors (none when there are none: null in JSON).
-fn mean_of(
-    errors: &[pipeline::HoldoutError],
-    f: fn(&pipeline::HoldoutError) -> f64,
-) -> Option<f64> {
+fn mean_of<E>(errors: &[E], f: fn(&E) -> f64) -> Option<f64> {
     (!errors.is_empty()).then(|| errors.iter().map(f).sum::<f64>() / errors.len() as f64)
 }
 

@@ -9,6 +9,7 @@
 //! per-light radiance scale factors of the gray-card calibration.
 
 use crate::image::RgbImage;
+use crate::math::floor_index;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -296,7 +297,7 @@ pub fn sample_bilinear(img: &RgbImage, x: f64, y: f64) -> Option<[f64; 3]> {
     if !(x >= 0.0 && y >= 0.0 && x <= (img.width - 1) as f64 && y <= (img.height - 1) as f64) {
         return None;
     }
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x0, y0) = (floor_index(x), floor_index(y));
     let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
     let (fx, fy) = (x - x0 as f64, y - y0 as f64);
     let g = |x: usize, y: usize| img.get(x, y).map(f64::from);

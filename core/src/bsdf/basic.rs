@@ -62,7 +62,7 @@
 use super::fresnel;
 use super::ggx;
 use crate::bundle::Side;
-use crate::math::{Dual, Real, V3};
+use crate::math::{floor_index, Dual, Real, V3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
@@ -243,7 +243,7 @@ impl MuGrid {
     /// carry derivatives (while the tables are built, μo depends on α).
     fn interp(&self, table: &[D2], mu: D2) -> D2 {
         let x = self.s(mu.max(D2::cst(0.0)).min(D2::cst(1.0))) * (N_MU - 1) as f64;
-        let k = (x.val().floor() as usize).min(N_MU - 2);
+        let k = floor_index(x.val()).min(N_MU - 2);
         Self::catmull_rom(|i| table[i], k, x - k as f64)
     }
 
@@ -263,7 +263,7 @@ impl MuGrid {
     /// The interval `k` and the fraction `t` in it of a constant `mu`.
     fn node_at(&self, mu: f64) -> (usize, f64) {
         let x = self.s(mu.clamp(0.0, 1.0)) * (N_MU - 1) as f64;
-        let k = (x.floor() as usize).min(N_MU - 2);
+        let k = floor_index(x).min(N_MU - 2);
         (k, x - k as f64)
     }
 

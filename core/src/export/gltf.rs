@@ -49,6 +49,7 @@ use crate::bundle::Side;
 use crate::color::linear_to_srgb;
 use crate::imageio::{self, CodecError};
 use crate::material::{Material, ModelKind};
+use crate::math::floor_index;
 use serde_json::{json, Value};
 
 /// What [`material_to_glb`] writes.
@@ -380,10 +381,7 @@ fn build_mesh(m: &Material, max_side: usize) -> Result<Mesh, ExportError> {
     };
     // Bilinear height over the texels inside the mask.
     let height_at = |x: f64, y: f64| -> f64 {
-        let (i0, j0) = (
-            (x.floor() as usize).min(w - 1),
-            (y.floor() as usize).min(h - 1),
-        );
+        let (i0, j0) = (floor_index(x).min(w - 1), floor_index(y).min(h - 1));
         let (i1, j1) = ((i0 + 1).min(w - 1), (j0 + 1).min(h - 1));
         let (tx, ty) = (x - i0 as f64, y - j0 as f64);
         let mut sum = 0.0;

@@ -13,6 +13,7 @@
 
 use crate::bundle::ObjectPlane;
 use crate::image::{FloatImage, GrayImage};
+use crate::math::floor_index;
 
 /// Smallest longer side of the texture part of a picture, px.
 pub const MIN_SIDE_PX: usize = 256;
@@ -37,7 +38,7 @@ const VIRIDIS: [[u8; 3]; 9] = [
 pub fn viridis(t: f64) -> [u8; 3] {
     let t = if t.is_nan() { 0.0 } else { t.clamp(0.0, 1.0) };
     let x = t * (VIRIDIS.len() - 1) as f64;
-    let k = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let k = floor_index(x).min(VIRIDIS.len() - 2);
     let f = x - k as f64;
     let (a, b) = (VIRIDIS[k], VIRIDIS[k + 1]);
     [0, 1, 2].map(|c| (f64::from(a[c]) * (1.0 - f) + f64::from(b[c]) * f).round() as u8)

@@ -71,6 +71,7 @@ use crate::bsdf::basic::BasicModel;
 use crate::bundle::{Bundle, LightSpec, ObjectPlane};
 use crate::geometry::Camera;
 use crate::image::{FloatImage, GrayImage, RgbImage};
+use crate::math::floor_index;
 use glam::DVec3;
 
 /// One coarse-to-fine stage.
@@ -211,7 +212,7 @@ pub fn resample_height(src: &FloatImage, w: usize, h: usize) -> FloatImage {
                 .clamp(0.0, (src.width - 1) as f64);
             let v = ((j as f64 + 0.5) / h as f64 * src.height as f64 - 0.5)
                 .clamp(0.0, (src.height - 1) as f64);
-            let (i0, j0) = (u.floor() as usize, v.floor() as usize);
+            let (i0, j0) = (floor_index(u), floor_index(v));
             let (i1, j1) = ((i0 + 1).min(src.width - 1), (j0 + 1).min(src.height - 1));
             let (a, b) = ((u - i0 as f64) as f32, (v - j0 as f64) as f32);
             let val = (1.0 - b) * ((1.0 - a) * src.get(i0, j0) + a * src.get(i1, j0))

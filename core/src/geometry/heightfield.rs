@@ -50,6 +50,7 @@ use super::{GeometryError, Ray};
 use crate::bundle::ObjectPlane;
 use crate::image::{FloatImage, GrayImage};
 use crate::material::Material;
+use crate::math::floor_index;
 use glam::{DVec2, DVec3};
 
 /// Largest height map accepted, texels per side (memory stays below ~2 GB).
@@ -316,8 +317,8 @@ impl Heightfield {
     fn cell_of(&self, g: DVec2) -> (usize, usize, f64, f64) {
         let gx = g.x.clamp(0.5, self.width as f64 + 0.5);
         let gy = g.y.clamp(0.5, self.height as f64 + 0.5);
-        let ci = (gx.floor() as usize).min(self.width);
-        let cj = (gy.floor() as usize).min(self.height);
+        let ci = floor_index(gx).min(self.width);
+        let cj = floor_index(gy).min(self.height);
         (ci, cj, gx - ci as f64, gy - cj as f64)
     }
 
@@ -380,8 +381,8 @@ impl Heightfield {
     /// The texel containing grid point `g`, clamped.
     #[inline]
     fn texel_index(&self, g: DVec2) -> [usize; 2] {
-        let i = (g.x - 0.5).floor().clamp(0.0, (self.width - 1) as f64) as usize;
-        let j = (g.y - 0.5).floor().clamp(0.0, (self.height - 1) as f64) as usize;
+        let i = floor_index(g.x - 0.5).min(self.width - 1);
+        let j = floor_index(g.y - 0.5).min(self.height - 1);
         [i, j]
     }
 
@@ -508,7 +509,7 @@ impl Heightfield {
         // Start at the smallest node holding the whole clipped segment: for a camera ray
         // crossing a near-flat sheet that skips most of the pyramid.
         let (nx0, ny0) = (self.levels[0].nx, self.levels[0].ny);
-        let cell = |g: f64, n: usize| (g.floor().max(0.0) as usize).min(n - 1);
+        let cell = |g: f64, n: usize| floor_index(g).min(n - 1);
         let (ga, gb) = (g0 + gd * t_lo, g0 + gd * t_hi);
         let (ia, ib) = (cell(ga.x, nx0), cell(gb.x, nx0));
         let (ja, jb) = (cell(ga.y, ny0), cell(gb.y, ny0));

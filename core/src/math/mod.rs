@@ -35,6 +35,18 @@ pub(crate) fn exprel_generic<T: Real>(x: T) -> T {
     }
 }
 
+/// `⌊x⌋` as an index: 0 for negative `x` and NaN, saturating at `usize::MAX`.
+///
+/// The same value as `x.floor() as usize`, for every `x`: the cast truncates towards zero
+/// and saturates, which is the floor wherever it is not clamped to 0. Without the floor:
+/// on baseline x86-64 (no SSE4.1, the portable target) `f64::floor` is a call into libm,
+/// and the texel and table lookups of the geometry and basic phases spent ~4 % of
+/// their time in it (`BENCHMARKS.md`).
+#[inline]
+pub fn floor_index(x: f64) -> usize {
+    x as usize
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -51,5 +63,34 @@ mod tests {
         // Derivative of exprel at 0 is 1/2.
         let d = exprel(Dual::<1>::var(0.0, 0));
         assert!((d.d[0] - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn floor_index_is_the_floor_cast_to_an_index() {
+        let mut rng = Sampler::new(3, 0);
+        let special = [
+            -1e300,
+            -2.5,
+            -1.0,
+            -0.5,
+            -0.0,
+            0.0,
+            1e-300,
+            0.5,
+            0.999_999,
+            1.0,
+            2.0,
+            3.7,
+            4096.0,
+            1e19,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        let random = (0..10_000).map(|_| 600.0 * rng.next_f64() - 100.0);
+        for x in special.into_iter().chain(random) {
+            assert_eq!(floor_index(x), x.floor() as usize, "x = {x}");
+        }
     }
 }

@@ -75,6 +75,7 @@ use super::super::{check_cancel, FitError, Monitor};
 use crate::bundle::{Manifest, Side};
 use crate::geometry::Camera;
 use crate::image::{FloatImage, GrayImage};
+use crate::math::floor_index;
 use glam::{DVec2, DVec3};
 use std::collections::BTreeMap;
 
@@ -354,8 +355,8 @@ impl<'a> View<'a> {
             return None;
         }
         let (i, j) = (
-            (x.floor() as usize).min(self.w.saturating_sub(2)),
-            (y.floor() as usize).min(self.h.saturating_sub(2)),
+            floor_index(x).min(self.w.saturating_sub(2)),
+            floor_index(y).min(self.h.saturating_sub(2)),
         );
         let (a, b) = (x - i as f64, y - j as f64);
         let at = |i: usize, j: usize| {
@@ -822,7 +823,7 @@ fn laplace_heights(
         let p = e.p;
         let [u, v] = plane.mm_to_texel(p[0], p[1], width, height);
         if u >= 0.0 && v >= 0.0 && u < width as f64 && v < height as f64 {
-            let t = v.floor() as usize * width + u.floor() as usize;
+            let t = floor_index(v) * width + floor_index(u);
             let w = e.sensitivity * e.sensitivity;
             sum[t] += w * p[2];
             weight[t] += w;

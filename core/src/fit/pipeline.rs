@@ -533,7 +533,7 @@ pub struct HoldoutError {
 }
 
 /// A held-out capture of a simulated bundle: the truth's own error and the fit's render
-/// against the truth's ([`holdout_errors_with_truth`]).
+/// against the truth's ([`holdout_errors`]).
 #[derive(Clone, Debug)]
 pub struct TruthHoldout {
     pub capture: usize,
@@ -558,20 +558,10 @@ pub struct TruthHoldout {
 /// rendered twice, with independent random numbers ([`HoldoutError::relative_rmse_converged`]),
 /// both streams apart from the one `lamina simulate` draws with the same seed: a
 /// simulated photo and its render would otherwise share their Monte Carlo noise and
-/// agree better than the material does.
+/// agree better than the material does. With the ground `truth` of a simulated bundle,
+/// the truth is rendered too, in the same two streams: its own floor and the fit against
+/// it ([`TruthHoldout`]; none without a truth). One camera's renders at a time.
 pub fn holdout_errors(
-    bundle: &Bundle,
-    material: &Material,
-    opts: &RenderOptions,
-    cancel: &AtomicBool,
-) -> Result<Vec<HoldoutError>, RenderError> {
-    Ok(holdout_errors_with_truth(bundle, material, None, opts, cancel)?.0)
-}
-
-/// [`holdout_errors`], and with the ground truth of a simulated bundle also its renders
-/// of the same captures and streams: the truth's own floor and the fit against the truth
-/// ([`TruthHoldout`], empty without a truth). One camera's renders at a time.
-pub fn holdout_errors_with_truth(
     bundle: &Bundle,
     material: &Material,
     truth: Option<&Material>,
@@ -615,82 +605,59 @@ pub fn holdout_errors_with_truth(
         let inside = |p: usize| cmask.is_none_or(|mk| mk.data.get(p).is_some_and(|&v| v >= 128));
         for (n, &k) in caps.iter().enumerate() {
             let photo = &bundle.images[k];
-            let e = compare(photo, &a.images[n], &b.images[n], inside);
+            let (fa, fb) = (&a.images[n], &b.images[n]);
             if let Some((ta, tb)) = &truth_renders {
-                let floor = compare(photo, &ta.images[n], &tb.images[n], inside);
+                let (ta, tb) = (&ta.images[n], &tb.images[n]);
                 against.push(TruthHoldout {
                     capture: k,
                     camera: cam.id.clone(),
                     light: m.captures[k].light.clone(),
-                    floor_converged: floor.relative_rmse_converged,
-                    relative_rmse_to_truth: to_truth(
-                        [&a.images[n], &b.images[n]],
-                        [&ta.images[n], &tb.images[n]],
-                        inside,
-                    ),
+                    floor_converged: relative_rmse([ta, tb], [photo, photo], inside),
+                    relative_rmse_to_truth: relative_rmse([fa, fb], [ta, tb], inside),
                 });
             }
             out.push(HoldoutError {
                 capture: k,
                 camera: cam.id.clone(),
                 light: m.captures[k].light.clone(),
-                relative_rmse: e.relative_rmse,
-                relative_rmse_converged: e.relative_rmse_converged,
-                error_map: e.error_map,
+                relative_rmse: relative_rmse([fa, fa], [photo, photo], inside),
+                relative_rmse_converged: relative_rmse([fa, fb], [photo, photo], inside),
+                error_map: error_map(photo, fa, inside),
             });
         }
     }
     Ok((out, against))
 }
 
-/// [`TruthHoldout::relative_rmse_to_truth`] of the fit's renders `f` against the truth's
-/// `t` (stream A, stream B) over the pixels where `inside` holds.
-fn to_truth(f: [&RgbImage; 2], t: [&RgbImage; 2], inside: impl Fn(usize) -> bool) -> f64 {
+/// `√(Σ (x_A − r_A)(x_B − r_B) / Σ r_A r_B)` over the pixels where `inside` holds: the
+/// relative RMSE of images `x` against a reference `r`, each given in two streams A and B.
+/// With independent streams each sum is unbiased for its expectation's, so this is the
+/// error of the converged `x̄` against `r̄` ([`HoldoutError::relative_rmse_converged`]:
+/// a photo as both of `r`; [`TruthHoldout::relative_rmse_to_truth`]: the truth's renders);
+/// with one image twice, `[x, x]` against `[y, y]`, the plain relative RMSE. Negative
+/// estimates (a converged error within the noise) count as 0.
+fn relative_rmse(x: [&RgbImage; 2], r: [&RgbImage; 2], inside: impl Fn(usize) -> bool) -> f64 {
     let (mut cross, mut den) = (0.0f64, 0.0f64);
-    for p in 0..t[0].data.len() {
+    for p in 0..r[0].data.len() {
         if !inside(p) {
             continue;
         }
         for c in 0..3 {
             let v = |img: &RgbImage| f64::from(img.data[p][c]);
-            cross += (v(f[0]) - v(t[0])) * (v(f[1]) - v(t[1]));
-            den += v(t[0]) * v(t[1]);
+            cross += (v(x[0]) - v(r[0])) * (v(x[1]) - v(r[1]));
+            den += v(r[0]) * v(r[1]);
         }
     }
-    if den > 0.0 {
-        (cross.max(0.0) / den).sqrt()
-    } else {
-        0.0
-    }
+    (cross.max(0.0) / den.max(1e-300)).sqrt()
 }
 
-/// A photo against two independent renders of it.
-struct Comparison {
-    relative_rmse: f64,
-    relative_rmse_converged: f64,
-    error_map: FloatImage,
-}
-
-/// [`HoldoutError`]'s measures of `photo` against renders `a` (the reported one) and `b`
-/// over the pixels where `inside` holds.
-fn compare(
-    photo: &RgbImage,
-    a: &RgbImage,
-    b: &RgbImage,
-    inside: impl Fn(usize) -> bool,
-) -> Comparison {
-    let (mut num, mut cross, mut den, mut sum, mut cnt) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for p in 0..photo.data.len() {
-        if !inside(p) {
-            continue;
-        }
-        for c in 0..3 {
-            let y = f64::from(photo.data[p][c]);
-            let (ra, rb) = (f64::from(a.data[p][c]) - y, f64::from(b.data[p][c]) - y);
-            num += ra * ra;
-            cross += ra * rb;
-            den += y * y;
-            sum += y;
+/// [`HoldoutError::error_map`] of render `a` against `photo` over the pixels where
+/// `inside` holds.
+fn error_map(photo: &RgbImage, a: &RgbImage, inside: impl Fn(usize) -> bool) -> FloatImage {
+    let (mut sum, mut cnt) = (0.0f64, 0.0f64);
+    for p in (0..photo.data.len()).filter(|&p| inside(p)) {
+        for y in photo.data[p] {
+            sum += f64::from(y);
             cnt += 1.0;
         }
     }
@@ -705,12 +672,7 @@ fn compare(
             map.data[p] = (d / mean) as f32;
         }
     }
-    let den = den.max(1e-300);
-    Comparison {
-        relative_rmse: (num / den).sqrt(),
-        relative_rmse_converged: (cross.max(0.0) / den).sqrt(),
-        error_map: map,
-    }
+    map
 }
 
 #[cfg(test)]
@@ -756,7 +718,7 @@ mod tests {
             img
         };
         let (a, b) = (noisy(), noisy());
-        let e = compare(&photo, &a, &b, |_| true);
+        let y = [&photo, &photo];
         let n = (3 * w * h) as f64;
         // Var of one term (0.1 + ε)²: E(0.1+ε)⁴ − (0.01 + 0.09)², ε uniform (E ε⁴ = 9/5 σ⁴).
         let (s2, s4) = (0.09, 0.09f64 * 0.09 * 9.0 / 5.0);
@@ -764,16 +726,21 @@ mod tests {
         let se_plain = (var_sq / n).sqrt();
         // One cross term (0.1 + ε_a)(0.1 + ε_b): variance (0.01 + σ²)² − 0.01².
         let se_cross = (((0.01 + s2) * (0.01 + s2) - 1e-4) / n).sqrt();
-        let plain_sq = e.relative_rmse * e.relative_rmse;
-        let conv_sq = e.relative_rmse_converged * e.relative_rmse_converged;
+        let plain_sq = relative_rmse([&a, &a], y, |_| true).powi(2);
+        let conv_sq = relative_rmse([&a, &b], y, |_| true).powi(2);
         assert!((plain_sq - 0.1).abs() < 4.0 * se_plain, "{plain_sq}");
         assert!((conv_sq - 0.01).abs() < 4.0 * se_cross, "{conv_sq}");
-        // Identical renders: the converged measure is the plain one.
-        let same = compare(&photo, &a, &a, |_| true);
-        assert!((same.relative_rmse_converged - same.relative_rmse).abs() < 1e-12);
         // Outside the mask nothing counts.
-        let none = compare(&photo, &a, &b, |_| false);
-        assert_eq!(none.relative_rmse_converged, 0.0);
+        assert_eq!(relative_rmse([&a, &b], y, |_| false), 0.0);
+        // The error map: |a − photo| over the photo's mean 1, as a's noise and bias give
+        // it (0.1 + ε, mostly positive), only inside the mask.
+        let map = error_map(&photo, &a, |p| p % 2 == 0);
+        let want = (0..3)
+            .map(|c| (f64::from(a.data[4][c]) - 1.0).abs())
+            .sum::<f64>()
+            / 3.0;
+        assert!((f64::from(map.data[4]) - want).abs() < 1e-6);
+        assert_eq!(map.data[5], 0.0);
     }
 
     /// The fit's converged render 10 % above the truth's, each render with independent
@@ -795,7 +762,7 @@ mod tests {
                 .collect(),
         };
         let (fa, fb, ta, tb) = (noisy(1.1), noisy(1.1), noisy(1.0), noisy(1.0));
-        let e = to_truth([&fa, &fb], [&ta, &tb], |_| true);
+        let e = relative_rmse([&fa, &fb], [&ta, &tb], |_| true);
         let n = (3 * w * h) as f64;
         // One cross term (0.1 + δ_A)(0.1 + δ_B), δ the difference of two renders' noise
         // (variance 2σ²): variance (0.01 + 2σ²)² − 0.01².
@@ -803,9 +770,9 @@ mod tests {
         let se = (((0.01 + s2) * (0.01 + s2) - 1e-4) / n).sqrt();
         assert!((e * e - 0.01).abs() < 4.0 * se, "{}", e * e);
         // The truth against itself: nothing to predict.
-        assert!(to_truth([&ta, &tb], [&ta, &tb], |_| true) == 0.0);
+        assert!(relative_rmse([&ta, &tb], [&ta, &tb], |_| true) == 0.0);
         // Outside the mask nothing counts.
-        assert_eq!(to_truth([&fa, &fb], [&ta, &tb], |_| false), 0.0);
+        assert_eq!(relative_rmse([&fa, &fb], [&ta, &tb], |_| false), 0.0);
     }
 
     #[test]

@@ -669,7 +669,7 @@ pub fn run(args: Args) -> Result<()> {
     // streams: its own error is the floor these photos set, and the fit against it is
     // the prediction's error without any noise.
     let (hold, against_truth) =
-        pipeline::holdout_errors_with_truth(&bundle, &material, truth.as_ref(), &ropts, &stop)?;
+        pipeline::holdout_errors(&bundle, &material, truth.as_ref(), &ropts, &stop)?;
     let mut holdout = Vec::new();
     for e in &hold {
         let pic = colormap::error_map_picture(&e.error_map, 0.25);

@@ -103,6 +103,33 @@ fn fit_a_small_basic_bundle_and_resume() {
     assert!(fit["losses"].as_array().unwrap().len() > 1);
     let geo = &fit["phases"][0]["truth"];
     assert!(geo["mask_iou"].as_f64().unwrap() > 0.9, "{geo}");
+    // The detail stage's rounds: each from the last kept shape, kept where it lowered
+    // the profile loss, a second one only after a kept first that cut it by a quarter.
+    let detail = &fit["phases"][0]["detail_stage"];
+    let rounds = detail["rounds"].as_array().unwrap();
+    assert!((1..=2).contains(&rounds.len()), "{detail}");
+    let loss = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    for r in rounds {
+        let kept = loss(r, "profile_loss_after") < loss(r, "profile_loss_before");
+        assert_eq!(r["kept"].as_bool(), Some(kept), "{detail}");
+    }
+    if let [first, second] = rounds.as_slice() {
+        assert_eq!(first["kept"].as_bool(), Some(true), "{detail}");
+        assert!(
+            loss(first, "profile_loss_after") <= 0.75 * loss(first, "profile_loss_before"),
+            "{detail}"
+        );
+        assert_eq!(
+            loss(second, "profile_loss_before"),
+            loss(first, "profile_loss_after"),
+            "{detail}"
+        );
+    }
+    assert_eq!(
+        detail["kept"].as_bool(),
+        Some(rounds.iter().any(|r| r["kept"] == true)),
+        "{detail}"
+    );
     for pic in [
         "height_initial.png",
         "height_refined.png",

@@ -56,15 +56,29 @@ pub struct GeometryResult {
     pub detail: Option<DetailOutcome>,
 }
 
-/// What the geometry phase's detail stage did.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// What the geometry phase's detail stage did: one entry per round run
+/// ([`GeometryOptions::detail_rounds`]).
+#[derive(Clone, Debug, PartialEq)]
 pub struct DetailOutcome {
-    /// Full-resolution profile loss before and after the stage.
+    pub rounds: Vec<DetailRound>,
+}
+
+/// One round of the detail stage.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DetailRound {
+    /// Full-resolution profile loss before and after the round.
     pub profile_loss_before: f64,
     pub profile_loss_after: f64,
     /// Whether its shape was kept (its loss was lower; its steps' losses are then
     /// appended to [`GeometryResult::losses`]).
     pub kept: bool,
+}
+
+impl DetailOutcome {
+    /// Whether any round's shape was kept.
+    pub fn kept(&self) -> bool {
+        self.rounds.iter().any(|r| r.kept)
+    }
 }
 
 /// Settings of the geometry phase.
@@ -91,6 +105,17 @@ pub struct GeometryOptions {
     /// plain sheet the photos cannot steer texel-sized detail, the stage only adds noise
     /// and is dropped. `None`: no detail stage.
     pub detail: Option<Stage>,
+    /// At most this many rounds of the detail stage, each from the last kept shape with
+    /// its step size restarted. A round follows only where the one before was kept and
+    /// lowered the profile loss by at least `detail_continue_gain` (a fraction): the
+    /// relief is then what the photos show and the stage had not converged (the textured
+    /// leaf: −90 % in the first round, and its loss still falling at the end), while a
+    /// sheet whose detail hardly matters (the paper: −3 % or worse) pays for one round
+    /// only. 1: a single round.
+    pub detail_rounds: usize,
+    /// The fraction by which a kept round must lower the profile loss for another round
+    /// to follow (0.25: by a quarter).
+    pub detail_continue_gain: f64,
 }
 
 impl Default for GeometryOptions {
@@ -107,6 +132,8 @@ impl Default for GeometryOptions {
                 iterations: 90,
                 learning_rate_mm: 0.05,
             }),
+            detail_rounds: 2,
+            detail_continue_gain: 0.25,
         }
     }
 }
@@ -169,9 +196,9 @@ pub fn geometry_phase(
     };
     let steps = |stages: &[Stage]| stages.iter().map(|s| s.iterations).sum::<usize>();
     let per_candidate = steps(&early);
-    let detail_steps = opts.detail.map_or(0, |s| s.iterations);
+    let detail_steps = opts.detail.map_or(0, |s| s.iterations) * opts.detail_rounds.max(1);
     // One "geometry" bar over every candidate's refinement, the last stage and the
-    // detail stage.
+    // detail stage's rounds (those not run are skipped over at the end).
     let steps_total = (weights.len() * per_candidate + steps(&last) + detail_steps) as u64;
     let stepped = |offset: usize| Stepped {
         inner: monitor,
@@ -238,7 +265,7 @@ pub fn geometry_phase(
         r.height_mm = l.height_mm;
         r.losses.extend(l.losses);
     }
-    let (observations, criterion) = score(&r.height_mm)?;
+    let (observations, mut criterion) = score(&r.height_mm)?;
     let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
     let mut detail = None;
     if let Some(stage) = opts.detail.filter(|s| s.iterations > 0) {
@@ -248,26 +275,36 @@ pub fn geometry_phase(
             anchor_weight,
             ..opts.refine.clone()
         };
-        let d = refine_height(
-            bundle,
-            &train,
-            &height_mm,
-            &initial.mask,
-            &refine,
-            &stepped(offset),
-        )?;
-        let (o, after) = score(&d.height_mm)?;
-        let kept = after < criterion;
-        if kept {
-            height_mm = d.height_mm;
-            losses.extend(d.losses);
-            observations = o;
+        let mut rounds = Vec::new();
+        for round in 0..opts.detail_rounds.max(1) {
+            let d = refine_height(
+                bundle,
+                &train,
+                &height_mm,
+                &initial.mask,
+                &refine,
+                &stepped(offset + round * stage.iterations),
+            )?;
+            let (o, after) = score(&d.height_mm)?;
+            let before = criterion;
+            let kept = after < before;
+            if kept {
+                height_mm = d.height_mm;
+                losses.extend(d.losses);
+                observations = o;
+                criterion = after;
+            }
+            rounds.push(DetailRound {
+                profile_loss_before: before,
+                profile_loss_after: after,
+                kept,
+            });
+            if !(kept && after <= before * (1.0 - opts.detail_continue_gain)) {
+                break;
+            }
         }
-        detail = Some(DetailOutcome {
-            profile_loss_before: criterion,
-            profile_loss_after: after,
-            kept,
-        });
+        monitor.progress("geometry", steps_total, steps_total, None);
+        detail = Some(DetailOutcome { rounds });
     }
     Ok(GeometryResult {
         mask: initial.mask.clone(),

@@ -453,11 +453,14 @@ pub fn run(args: Args) -> Result<()> {
             "coarse_globals": g.globals,
             "anchor_weight": g.anchor_weight,
             "anchor_candidates": g.candidates.iter().map(|(w, l)| json!({"anchor_weight": w, "profile_loss": l})).collect::<Vec<_>>(),
-            "detail_stage": g.detail.map(|d| json!({
+            "detail_stage": g.detail.as_ref().map(|d| json!({
                 "iterations": gopts.detail.map_or(0, |s| s.iterations),
-                "profile_loss_before": d.profile_loss_before,
-                "profile_loss_after": d.profile_loss_after,
-                "kept": d.kept,
+                "kept": d.kept(),
+                "rounds": d.rounds.iter().map(|r| json!({
+                    "profile_loss_before": r.profile_loss_before,
+                    "profile_loss_after": r.profile_loss_after,
+                    "kept": r.kept,
+                })).collect::<Vec<_>>(),
             })),
         });
         if let Some(t) = &truth {

@@ -25,6 +25,24 @@ pub fn training_captures(bundle: &Bundle) -> Vec<usize> {
         .collect()
 }
 
+/// Of `captures`, those whose camera and light are on the same side of the sheet:
+/// reflection. Captures naming an unknown camera or light are left out.
+pub fn reflection_captures(bundle: &Bundle, captures: &[usize]) -> Vec<usize> {
+    let m = &bundle.manifest;
+    captures
+        .iter()
+        .copied()
+        .filter(|&k| {
+            let c = &m.captures[k];
+            let camera = m.cameras.iter().find(|cam| cam.id == c.camera);
+            match (camera, m.light(&c.light)) {
+                (Some(cam), Some(light)) => cam.side == light.side,
+                _ => false,
+            }
+        })
+        .collect()
+}
+
 /// Texture size for `resolution` texels along y of `plane`, square texels.
 pub fn texture_size(plane: &ObjectPlane, resolution: usize) -> (usize, usize) {
     let ex = plane.max[0] - plane.min[0];
@@ -49,9 +67,12 @@ pub struct GeometryResult {
     pub candidates: Vec<(f64, f64)>,
     /// The chosen anchor weight.
     pub anchor_weight: f64,
-    /// The training captures' observations on the refined shape (default gather): the
-    /// selection measured them, and the basic phase fits on them.
-    pub observations: Observations,
+    /// The observations on the refined shape (default gather) of the captures the
+    /// refinement saw, where those were every training capture: the selection measured
+    /// them, and the basic phase fits on them. `None` where it saw reflection only
+    /// ([`GeometryOptions::reflection_only`]): the basic phase gathers every training
+    /// capture.
+    pub observations: Option<Observations>,
     /// The detail stage's outcome, where one ran ([`GeometryOptions::detail`]).
     pub detail: Option<DetailOutcome>,
 }
@@ -116,6 +137,15 @@ pub struct GeometryOptions {
     /// The fraction by which a kept round must lower the profile loss for another round
     /// to follow (0.25: by a quarter).
     pub detail_continue_gain: f64,
+    /// Whether the coarse globals and the photometric refinement see only the reflection
+    /// captures (camera and light on the same side) where the rig has some. The paper's
+    /// geometry phase fits a displacement map with "coarse roughness and reflectance
+    /// values" (Sec. 6.1) before the basic stage, for which "all the training view-light
+    /// pairs are used"; the basic model's diffuse transmission is also what misfits a
+    /// translucent sheet's forward-scattered light, and the refinement bends the heights
+    /// to ease that misfit. Measured on `example:leaf` (`BENCHMARKS.md`): on layered
+    /// photos Hausdorff 0.65 → 0.25 mm, on basic ones 0.22 → 0.17 mm, and faster.
+    pub reflection_only: bool,
 }
 
 impl Default for GeometryOptions {
@@ -134,6 +164,7 @@ impl Default for GeometryOptions {
             }),
             detail_rounds: 2,
             detail_continue_gain: 0.25,
+            reflection_only: true,
         }
     }
 }
@@ -155,6 +186,16 @@ pub fn geometry_phase(
     }
     // Held-out captures never inform the fit, not even the edges.
     let edges = edge_images(&bundle.manifest, &bundle.images, &train);
+    // The captures the coarse globals and the refinement see: reflection where there is
+    // some (`GeometryOptions::reflection_only`).
+    let reflection = reflection_captures(bundle, &train);
+    let shape_captures = if opts.reflection_only && !reflection.is_empty() {
+        reflection
+    } else {
+        train.clone()
+    };
+    let all_training = shape_captures.len() == train.len();
+    let train = shape_captures;
     let initial = initial_geometry(
         &bundle.manifest,
         &bundle.masks,
@@ -306,6 +347,7 @@ pub fn geometry_phase(
         monitor.progress("geometry", steps_total, steps_total, None);
         detail = Some(DetailOutcome { rounds });
     }
+    let observations = all_training.then_some(observations);
     Ok(GeometryResult {
         mask: initial.mask.clone(),
         initial,
@@ -734,6 +776,34 @@ mod tests {
     /// plus independent uniform noise of standard deviation 0.3: the plain measure sees
     /// `√(0.1² + 0.3²)`, the converged one `0.1`. Tolerances: four standard errors of
     /// the estimated mean squares over the 3 · 20 000 values.
+    #[test]
+    fn reflection_captures_pair_a_camera_and_a_light_on_one_side() {
+        let mut manifest = crate::rig::builtin_rig("paper").unwrap();
+        let capture = |camera: &str, light: &str| crate::bundle::manifest::CaptureSpec {
+            camera: camera.into(),
+            light: light.into(),
+            image: format!("images/{camera}_{light}.exr"),
+            holdout: false,
+            extra: Default::default(),
+        };
+        manifest.captures = vec![
+            capture("front0", "f0"), // reflection, front
+            capture("front0", "b0"), // transmission
+            capture("back0", "b1"),  // reflection, back
+            capture("back0", "f2"),  // transmission
+            capture("front1", "f9"), // an unknown light
+            capture("front2", "f3"), // reflection, not asked for
+        ];
+        let bundle = Bundle {
+            manifest,
+            images: Vec::new(),
+            masks: Default::default(),
+            raw: Vec::new(),
+        };
+        assert_eq!(reflection_captures(&bundle, &[0, 1, 2, 3, 4]), [0, 2]);
+        assert_eq!(reflection_captures(&bundle, &[1, 3]), Vec::<usize>::new());
+    }
+
     #[test]
     fn converged_holdout_error_removes_the_renders_noise_and_keeps_its_bias() {
         use crate::math::Sampler;

@@ -415,7 +415,8 @@ pub fn run(args: Args) -> Result<()> {
     let start_all = Instant::now();
 
     // Phase 1: geometry.
-    // The refined shape's observations come with it; a resumed run gathers them again.
+    // The refined shape's observations come with it where the refinement saw every
+    // training capture; otherwise, and in a resumed run, the basic phase gathers them.
     let (height_mm, mask, geometry_obs) = if ck.geometry_done {
         let h = imageio::decode_exr_gray(&std::fs::read(ck_dir.join("height.exr"))?)?;
         let m = imageio::decode_png_gray8(&std::fs::read(ck_dir.join("mask.png"))?)?;
@@ -504,7 +505,7 @@ pub fn run(args: Args) -> Result<()> {
         ck.geometry_done = true;
         ck.coarse_globals = Some(g.globals);
         save_ck(&ck)?;
-        (g.height_mm, g.mask, Some(g.observations))
+        (g.height_mm, g.mask, g.observations)
     };
 
     // Phase 2: the basic model.

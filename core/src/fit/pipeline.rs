@@ -34,8 +34,7 @@ pub fn reflection_captures(bundle: &Bundle, captures: &[usize]) -> Vec<usize> {
         .copied()
         .filter(|&k| {
             let c = &m.captures[k];
-            let camera = m.cameras.iter().find(|cam| cam.id == c.camera);
-            match (camera, m.light(&c.light)) {
+            match (m.camera(&c.camera), m.light(&c.light)) {
                 (Some(cam), Some(light)) => cam.side == light.side,
                 _ => false,
             }
@@ -195,7 +194,6 @@ pub fn geometry_phase(
         train.clone()
     };
     let all_training = shape_captures.len() == train.len();
-    let train = shape_captures;
     let initial = initial_geometry(
         &bundle.manifest,
         &bundle.masks,
@@ -210,7 +208,7 @@ pub fn geometry_phase(
         bundle,
         &initial.height_mm,
         &initial.mask,
-        &train,
+        &shape_captures,
         &GatherOptions::default(),
         monitor,
     )?;
@@ -253,7 +251,7 @@ pub fn geometry_phase(
             bundle,
             height_mm,
             &initial.mask,
-            &train,
+            &shape_captures,
             &GatherOptions::default(),
             monitor,
         )?;
@@ -269,7 +267,7 @@ pub fn geometry_phase(
         };
         let r = refine_height(
             bundle,
-            &train,
+            &shape_captures,
             &initial.height_mm,
             &initial.mask,
             &refine,
@@ -296,7 +294,7 @@ pub fn geometry_phase(
         };
         let l = refine_height(
             bundle,
-            &train,
+            &shape_captures,
             &r.height_mm,
             &initial.mask,
             &refine,
@@ -320,7 +318,7 @@ pub fn geometry_phase(
         for round in 0..opts.detail_rounds.max(1) {
             let d = refine_height(
                 bundle,
-                &train,
+                &shape_captures,
                 &height_mm,
                 &initial.mask,
                 &refine,
@@ -772,10 +770,6 @@ mod tests {
         }
     }
 
-    /// Renders `a`, `b` = a biased image (the converged render is 10 % above the photo)
-    /// plus independent uniform noise of standard deviation 0.3: the plain measure sees
-    /// `√(0.1² + 0.3²)`, the converged one `0.1`. Tolerances: four standard errors of
-    /// the estimated mean squares over the 3 · 20 000 values.
     #[test]
     fn reflection_captures_pair_a_camera_and_a_light_on_one_side() {
         let mut manifest = crate::rig::builtin_rig("paper").unwrap();
@@ -804,6 +798,10 @@ mod tests {
         assert_eq!(reflection_captures(&bundle, &[1, 3]), Vec::<usize>::new());
     }
 
+    /// Renders `a`, `b` = a biased image (the converged render is 10 % above the photo)
+    /// plus independent uniform noise of standard deviation 0.3: the plain measure sees
+    /// `√(0.1² + 0.3²)`, the converged one `0.1`. Tolerances: four standard errors of
+    /// the estimated mean squares over the 3 · 20 000 values.
     #[test]
     fn converged_holdout_error_removes_the_renders_noise_and_keeps_its_bias() {
         use crate::math::Sampler;

@@ -24,6 +24,7 @@ pub mod adam;
 pub mod albedo_init;
 pub mod basic;
 pub mod colormap;
+pub mod extrapolate;
 #[cfg(test)]
 mod figures;
 pub mod layered;

@@ -6,6 +6,7 @@
 
 use super::albedo_init::LayeredGlobals;
 use super::basic::{fit_basic, profile_loss, BasicFit, BasicFitOptions, BasicGlobals};
+use super::extrapolate::continue_border;
 use super::geometry::init::{edge_images, initial_geometry, InitOptions, InitialGeometry};
 use super::layered::LayeredFit;
 use super::obs::{gather, GatherOptions, Observations};
@@ -145,6 +146,11 @@ pub struct GeometryOptions {
     /// to ease that misfit. Measured on `example:leaf` (`BENCHMARKS.md`): on layered
     /// photos Hausdorff 0.65 → 0.25 mm, on basic ones 0.22 → 0.17 mm, and faster.
     pub reflection_only: bool,
+    /// Whether the refined shape's one-texel ring outside the mask is set, at the end of
+    /// the phase, to the first-order continuation of the heights inside
+    /// ([`super::extrapolate`]): no photo sees that ring, yet it shapes the outline
+    /// texels' outer patches, and the refinement leaves it where the smoothing dragged it.
+    pub continue_border: bool,
 }
 
 impl Default for GeometryOptions {
@@ -164,6 +170,7 @@ impl Default for GeometryOptions {
             detail_rounds: 2,
             detail_continue_gain: 0.25,
             reflection_only: true,
+            continue_border: true,
         }
     }
 }
@@ -345,7 +352,12 @@ pub fn geometry_phase(
         monitor.progress("geometry", steps_total, steps_total, None);
         detail = Some(DetailOutcome { rounds });
     }
-    let observations = all_training.then_some(observations);
+    if opts.continue_border {
+        continue_border(&mut height_mm, &initial.mask);
+    }
+    // The observations were gathered on the shape before the border moved; the basic
+    // phase gathers anew then.
+    let observations = (all_training && !opts.continue_border).then_some(observations);
     Ok(GeometryResult {
         mask: initial.mask.clone(),
         initial,

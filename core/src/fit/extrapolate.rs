@@ -8,8 +8,8 @@
 //! the camera mask's margin). Under the refinement (`refine`) the outside ring gets
 //! gradient only through an observed neighbour's outer quarters, and otherwise follows
 //! the large-steps smoothing wherever it drags it: on `example:leaf` the fitted sheet
-//! bent up or down over its last texel, which put a bright or dark line along the rim
-//! of every front view under a light near the mirror direction (`BENCHMARKS.md`).
+//! bent up or down over its last texel, which put a line of wrong shading along the rim
+//! of the front views under a held-out light (`BENCHMARKS.md`).
 //!
 //! A thin sheet is smooth at the scale of a texel, so the unconstrained heights continue
 //! the constrained ones to first order: each is the least-squares line through the

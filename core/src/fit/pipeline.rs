@@ -151,6 +151,13 @@ pub struct GeometryOptions {
     /// ([`super::extrapolate`]): no photo sees that ring, yet it shapes the outline
     /// texels' outer patches, and the refinement leaves it where the smoothing dragged it.
     pub continue_border: bool,
+    /// The camera-mask margin of the detail stage's gather, pixels (the other stages use
+    /// `refine.gather`'s). The margin keeps pixels that mix the object and the background
+    /// out of the observations, but it also leaves the outline texels and a petiole's
+    /// sides unobserved, their heights then set only through their neighbours' quarters;
+    /// the unblurred photos of the detail stage need no more than the bilinear footprint
+    /// inside the mask (0). Measured on `example:leaf` (`BENCHMARKS.md`).
+    pub detail_mask_margin_px: usize,
 }
 
 impl Default for GeometryOptions {
@@ -171,6 +178,7 @@ impl Default for GeometryOptions {
             detail_continue_gain: 0.25,
             reflection_only: true,
             continue_border: true,
+            detail_mask_margin_px: 0,
         }
     }
 }
@@ -319,6 +327,10 @@ pub fn geometry_phase(
             stages: vec![stage],
             globals: coarse.globals,
             anchor_weight,
+            gather: GatherOptions {
+                mask_margin_px: opts.detail_mask_margin_px,
+                ..opts.refine.gather
+            },
             ..opts.refine.clone()
         };
         let mut rounds = Vec::new();

@@ -3,9 +3,10 @@
 //! The texels just outside the mask are seen by no photo, yet they shape the rendered
 //! surface: the surface is bilinear between texel centres and the mask is cut at the
 //! texel's square, so the outer half of an outline texel's square lies in the patch
-//! towards the outside texel. The outline texels themselves are mostly unobserved too
-//! (their pixels mix the object and the background, and the gather drops them: `obs`,
-//! the camera mask's margin). Under the refinement (`refine`) the outside ring gets
+//! towards the outside texel. The outline texels themselves go unobserved too wherever
+//! the gather keeps a margin inside the camera's mask (their pixels mix the object and
+//! the background: `obs`; only the detail stage gathers without one). Under the
+//! refinement (`refine`) the outside ring gets
 //! gradient only through an observed neighbour's outer quarters, and otherwise follows
 //! the large-steps smoothing wherever it drags it: on `example:leaf` the fitted sheet
 //! bent up or down over its last texel, which put a line of wrong shading along the rim
@@ -172,8 +173,8 @@ mod tests {
         let plane = |t: usize| 0.37 * (t % w) as f32 - 0.21 * (t / w) as f32 + 1.5;
         let (known, mut fill) = disk(w, h, 6.5);
         let mut height = FloatImage::new(w, h);
-        for t in 0..w * h {
-            height.data[t] = if known[t] { plane(t) } else { -9.0 };
+        for ((t, v), &k) in height.data.iter_mut().enumerate().zip(&known) {
+            *v = if k { plane(t) } else { -9.0 };
         }
         // A fill texel walled off by texels neither known nor filled is never reached.
         let lone = 2 * w + 2;
@@ -228,8 +229,8 @@ mod tests {
         };
         let (known, fill) = disk(w, h, 6.5);
         let mut height = FloatImage::new(w, h);
-        for t in 0..w * h {
-            height.data[t] = if known[t] { surf(t) } else { 0.0 };
+        for ((t, v), &k) in height.data.iter_mut().enumerate().zip(&known) {
+            *v = if k { surf(t) } else { 0.0 };
         }
         let near = |t: usize| {
             let (i, j) = ((t % w) as i64, (t / w) as i64);

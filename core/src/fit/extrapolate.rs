@@ -23,6 +23,7 @@
 //! on `example:leaf` (the texels it overwrote carried what the outer quarters of their
 //! observed neighbours had told the refinement).
 
+use super::refine::dilate;
 use crate::image::{FloatImage, GrayImage};
 
 /// The eight grid directions.
@@ -83,18 +84,11 @@ pub fn continue_border(height: &mut FloatImage, mask: &GrayImage) {
         return;
     }
     let inside: Vec<bool> = (0..w * h).map(|t| mask.is_set(t % w, t / w)).collect();
-    let set = |i: i64, j: i64| {
-        i >= 0
-            && j >= 0
-            && (i as usize) < w
-            && (j as usize) < h
-            && inside[j as usize * w + i as usize]
-    };
-    let ring: Vec<bool> = (0..w * h)
-        .map(|t| {
-            let (i, j) = ((t % w) as i64, (t / w) as i64);
-            !inside[t] && (set(i - 1, j) || set(i + 1, j) || set(i, j - 1) || set(i, j + 1))
-        })
+    // The refinement's unknowns outside the mask (`refine`: the mask's dilation).
+    let ring: Vec<bool> = dilate(mask)
+        .iter()
+        .zip(&inside)
+        .map(|(&d, &i)| d && !i)
         .collect();
     continue_heights(height, &inside, &ring);
 }
@@ -178,18 +172,8 @@ mod tests {
         }
         // A fill texel walled off by texels neither known nor filled is never reached.
         let lone = 2 * w + 2;
-        for t in [
-            lone - 1,
-            lone + 1,
-            lone - w,
-            lone + w,
-            lone - w - 1,
-            lone - w + 1,
-        ] {
-            fill[t] = false;
-        }
-        for t in [lone + w - 1, lone + w + 1] {
-            fill[t] = false;
+        for (di, dj) in DIRECTIONS {
+            fill[(lone as i64 + di + dj * w as i64) as usize] = false;
         }
         continue_heights(&mut height, &known, &fill);
         let mut filled = 0;
@@ -211,6 +195,37 @@ mod tests {
             }
         }
         assert!(filled > 100, "{filled} texels filled");
+    }
+
+    #[test]
+    fn the_border_is_the_ring_the_refinement_leaves_to_smoothing() {
+        // A plane over a disk mask: the 4-neighbour ring outside it takes the plane,
+        // everything else (inside, and beyond the ring) keeps its height.
+        let (w, h) = (24, 20);
+        let (known, _) = disk(w, h, 6.5);
+        let mut mask = GrayImage::new(w, h);
+        for (v, &k) in mask.data.iter_mut().zip(&known) {
+            *v = if k { 255 } else { 0 };
+        }
+        let plane = |t: usize| 0.37 * (t % w) as f32 - 0.21 * (t / w) as f32 + 1.5;
+        let mut height = FloatImage::new(w, h);
+        for ((t, v), &k) in height.data.iter_mut().enumerate().zip(&known) {
+            *v = if k { plane(t) } else { -9.0 };
+        }
+        continue_border(&mut height, &mask);
+        let ring = dilate(&mask);
+        let mut n_ring = 0;
+        for t in 0..w * h {
+            if ring[t] && !known[t] {
+                assert!((height.data[t] - plane(t)).abs() < 1e-4, "ring texel {t}");
+                n_ring += 1;
+            } else if known[t] {
+                assert_eq!(height.data[t], plane(t), "an inside texel changed");
+            } else {
+                assert_eq!(height.data[t], -9.0, "a texel beyond the ring changed");
+            }
+        }
+        assert!(n_ring > 20, "{n_ring} ring texels");
     }
 
     #[test]

@@ -67,12 +67,6 @@ pub struct GeometryResult {
     pub candidates: Vec<(f64, f64)>,
     /// The chosen anchor weight.
     pub anchor_weight: f64,
-    /// The observations on the refined shape (default gather) of the captures the
-    /// refinement saw, where those were every training capture: the selection measured
-    /// them, and the basic phase fits on them. `None` where it saw reflection only
-    /// ([`GeometryOptions::reflection_only`]): the basic phase gathers every training
-    /// capture.
-    pub observations: Option<Observations>,
     /// The detail stage's outcome, where one ran ([`GeometryOptions::detail`]).
     pub detail: Option<DetailOutcome>,
 }
@@ -202,13 +196,16 @@ pub fn geometry_phase(
     let edges = edge_images(&bundle.manifest, &bundle.images, &train);
     // The captures the coarse globals and the refinement see: reflection where there is
     // some (`GeometryOptions::reflection_only`).
-    let reflection = reflection_captures(bundle, &train);
-    let shape_captures = if opts.reflection_only && !reflection.is_empty() {
-        reflection
+    let reflection = if opts.reflection_only {
+        reflection_captures(bundle, &train)
     } else {
-        train.clone()
+        Vec::new()
     };
-    let all_training = shape_captures.len() == train.len();
+    let shape_captures = if reflection.is_empty() {
+        train.clone()
+    } else {
+        reflection
+    };
     let initial = initial_geometry(
         &bundle.manifest,
         &bundle.masks,
@@ -260,8 +257,8 @@ pub fn geometry_phase(
         offset: offset as u64,
         total: steps_total,
     };
-    // The training observations on a shape and their full-resolution profile loss.
-    let score = |height_mm: &FloatImage| -> Result<(Observations, f64), FitError> {
+    // The full-resolution profile loss of a shape, on the captures the shape sees.
+    let score = |height_mm: &FloatImage| -> Result<f64, FitError> {
         let o = gather(
             bundle,
             height_mm,
@@ -270,8 +267,7 @@ pub fn geometry_phase(
             &GatherOptions::default(),
             monitor,
         )?;
-        let criterion = profile_loss(&o, coarse.globals, opts.refine.loss)?.0;
-        Ok((o, criterion))
+        Ok(profile_loss(&o, coarse.globals, opts.refine.loss)?.0)
     };
     for (n, &anchor_weight) in weights.iter().enumerate() {
         let refine = RefineOptions {
@@ -288,7 +284,7 @@ pub fn geometry_phase(
             &refine,
             &stepped(n * per_candidate),
         )?;
-        let (_, criterion) = score(&r.height_mm)?;
+        let criterion = score(&r.height_mm)?;
         candidates.push((anchor_weight, criterion));
         if best.as_ref().is_none_or(|b| criterion < b.0) {
             best = Some((criterion, r, anchor_weight));
@@ -319,8 +315,8 @@ pub fn geometry_phase(
         r.height_mm = l.height_mm;
         r.losses.extend(l.losses);
     }
-    let (observations, mut criterion) = score(&r.height_mm)?;
-    let (mut height_mm, mut losses, mut observations) = (r.height_mm, r.losses, observations);
+    let mut criterion = score(&r.height_mm)?;
+    let (mut height_mm, mut losses) = (r.height_mm, r.losses);
     let mut detail = None;
     if let Some(stage) = opts.detail.filter(|s| s.iterations > 0) {
         let refine = RefineOptions {
@@ -343,13 +339,12 @@ pub fn geometry_phase(
                 &refine,
                 &stepped(offset + round * stage.iterations),
             )?;
-            let (o, after) = score(&d.height_mm)?;
+            let after = score(&d.height_mm)?;
             let before = criterion;
             let kept = after < before;
             if kept {
                 height_mm = d.height_mm;
                 losses.extend(d.losses);
-                observations = o;
                 criterion = after;
             }
             rounds.push(DetailRound {
@@ -367,9 +362,6 @@ pub fn geometry_phase(
     if opts.continue_border {
         continue_border(&mut height_mm, &initial.mask);
     }
-    // The observations were gathered on the shape before the border moved; the basic
-    // phase gathers anew then.
-    let observations = (all_training && !opts.continue_border).then_some(observations);
     Ok(GeometryResult {
         mask: initial.mask.clone(),
         initial,
@@ -378,7 +370,6 @@ pub fn geometry_phase(
         losses,
         candidates,
         anchor_weight,
-        observations,
         detail,
     })
 }
@@ -585,29 +576,24 @@ pub fn layered_fit_of(m: &Material, obs: &Observations) -> Result<LayeredFit, Fi
     })
 }
 
-/// The basic phase on a fixed shape: observations of the training captures (`obs`, when
-/// the caller has them for this shape — [`GeometryResult::observations`] — else gathered),
-/// then the fit.
+/// The basic phase on a fixed shape: the training captures' observations gathered on it
+/// (every training capture, whichever the geometry phase's refinement saw), then the fit.
 pub fn basic_phase(
     bundle: &Bundle,
     height_mm: &FloatImage,
     mask: &GrayImage,
-    obs: Option<Observations>,
     start: BasicGlobals,
     opts: &BasicFitOptions,
     monitor: &dyn Monitor,
 ) -> Result<(Material, BasicFit, Observations), FitError> {
-    let obs = match obs {
-        Some(o) => o,
-        None => gather(
-            bundle,
-            height_mm,
-            mask,
-            &training_captures(bundle),
-            &GatherOptions::default(),
-            monitor,
-        )?,
-    };
+    let obs = gather(
+        bundle,
+        height_mm,
+        mask,
+        &training_captures(bundle),
+        &GatherOptions::default(),
+        monitor,
+    )?;
     let fit = fit_basic(&obs, start, opts, monitor)?;
     let m = basic_material(bundle.manifest.object_plane, height_mm, mask, &obs, &fit);
     Ok((m, fit, obs))

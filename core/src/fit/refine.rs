@@ -557,8 +557,8 @@ fn offset_search(f: impl Fn(f64) -> f64, step: f64) -> f64 {
     best_d
 }
 
-/// The one-texel dilation of `mask`.
-fn dilate(mask: &GrayImage) -> Vec<bool> {
+/// The one-texel (4-neighbour) dilation of `mask`: the refinement's unknowns.
+pub(crate) fn dilate(mask: &GrayImage) -> Vec<bool> {
     let (w, h) = (mask.width, mask.height);
     let mut out = vec![false; w * h];
     for j in 0..h {

@@ -415,12 +415,10 @@ pub fn run(args: Args) -> Result<()> {
     let start_all = Instant::now();
 
     // Phase 1: geometry.
-    // The refined shape's observations come with it where the refinement saw every
-    // training capture; otherwise, and in a resumed run, the basic phase gathers them.
-    let (height_mm, mask, geometry_obs) = if ck.geometry_done {
+    let (height_mm, mask) = if ck.geometry_done {
         let h = imageio::decode_exr_gray(&std::fs::read(ck_dir.join("height.exr"))?)?;
         let m = imageio::decode_png_gray8(&std::fs::read(ck_dir.join("mask.png"))?)?;
-        (h, m, None)
+        (h, m)
     } else {
         let t0 = Instant::now();
         let gopts = &popts.geometry;
@@ -505,7 +503,7 @@ pub fn run(args: Args) -> Result<()> {
         ck.geometry_done = true;
         ck.coarse_globals = Some(g.globals);
         save_ck(&ck)?;
-        (g.height_mm, g.mask, g.observations)
+        (g.height_mm, g.mask)
     };
 
     // Phase 2: the basic model.
@@ -518,16 +516,9 @@ pub fn run(args: Args) -> Result<()> {
         let t0 = Instant::now();
         let opts = popts.basic;
         let start = ck.coarse_globals.unwrap_or_default();
-        let (m, fit, obs) = pipeline::basic_phase(
-            &bundle,
-            &height_mm,
-            &mask,
-            geometry_obs,
-            start,
-            &opts,
-            &monitor,
-        )
-        .map_err(fit_err)?;
+        let (m, fit, obs) =
+            pipeline::basic_phase(&bundle, &height_mm, &mask, start, &opts, &monitor)
+                .map_err(fit_err)?;
         monitor.clear();
         let secs = t0.elapsed().as_secs_f64();
         eprintln!(

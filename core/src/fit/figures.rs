@@ -126,6 +126,10 @@ fn study_options(loss: LossKind) -> LayeredFitOptions {
     LayeredFitOptions {
         iterations: 400,
         obs_per_texel: 0,
+        // The paths per observation the figures in BENCHMARKS.md were recorded with
+        // (the pipeline's default was 2 then): the small problem sees every
+        // observation each step, so its gradient is far less noisy than the full fit's.
+        samples: 2,
         loss,
         ..Default::default()
     }

@@ -49,8 +49,21 @@
 //! Measured (test profile, this 2-core machine while shared, load ≈ 4): one path costs
 //! ≈ 1.0 µs as `f64`, 1.65 µs with [`TexDual`], 4 µs with the nine-parameter dual; at
 //! `example:leaf`'s 256² size (21 975 texels, 44 observations each, 0.97 M observations)
-//! the defaults take 2.0 s per step and 26 s for the initial variance table
-//! (`full_size_step_time`, an ignored test); unloaded, about half.
+//! two paths per observation take 2.0 s per step and 26 s for the initial variance table
+//! (`full_size_step_time`, an ignored test); unloaded, about half. The default is four.
+//!
+//! ## Paths per observation
+//! The gradient's term of an observation is `w (r_A ∂p̂_B + r_B ∂p̂_A)`: a product of two
+//! independent estimates, so the variance of its noise-times-noise part falls as the
+//! square of the paths in each half, where more observations per step cut it only in
+//! proportion. With one path per half the thicknesses and the back layer, which mainly
+//! the transmission observations pin, drift under that noise, and the globals with them
+//! (`BENCHMARKS.md`, "bound by its gradient's noise": on a sixteenth of the 256-spp
+//! layered leaf's texels, 200 steps, the transmission captures' texture-space error
+//! against the photos falls from 20.6 % at 2 paths × 8 observations to 14.8 % at 4 × 8
+//! and 9.7 % at 8 × 8, the truth's own being 7.5 %; 4 × 4, at 2 × 8's cost, gives
+//! 20.5 %, and 400 steps of 2 × 8, at 4 × 8's cost, 17.0 %). So `samples` defaults to
+//! 4: on the whole leaf 1.7× the phase's time at 2.
 //!
 //! Total variation (isotropic, smoothed: [`super::loss::total_variation`]) on each texture channel —
 //! the albedos and the *log* thicknesses (thickness varies over decades) — couples
@@ -96,7 +109,8 @@ pub mod tiles;
 pub struct LayeredFitOptions {
     /// Adam steps.
     pub iterations: usize,
-    /// Paths per observation, channel and step (split into two independent halves; ≥ 2).
+    /// Paths per observation, channel and step (split into two independent halves; ≥ 2;
+    /// module doc, "Paths per observation").
     pub samples: u32,
     /// Observations per texel and step, a random subset (0: all).
     pub obs_per_texel: usize,
@@ -130,7 +144,7 @@ impl Default for LayeredFitOptions {
     fn default() -> Self {
         Self {
             iterations: 200,
-            samples: 2,
+            samples: 4,
             obs_per_texel: 8,
             lr_albedo: 0.05,
             lr_thickness: 0.05,

@@ -9,7 +9,7 @@
 // its tile's observations, albedo mapping, the variance table), each iteration (wall time
 // of a step of the pool, and each worker's compute time of its tile), and end to end.
 // Checkpoints, the held-out error and the viewer's update run every `every` iterations
-// (default: once, at the end). The viewer
+// (default: once, at the end). LAMINA_FIT_OPTIONS (JSON) overrides layered options. The viewer
 // shows a texture (no progressive rendering to compete with the workers for the CPU).
 import fs from "node:fs";
 import path from "node:path";
@@ -29,6 +29,10 @@ try {
   // No GPU here: a texture view, so that the layered view's progressive rendering does not
   // take CPU from the workers.
   await page.evaluate(() => window.lamina.viewer.setView("texture:0"));
+  // Layered options over the page's defaults, e.g. LAMINA_FIT_OPTIONS='{"samples":2}' (the
+  // hook www/fit.js merges into the options it hands the workers).
+  const overrides = JSON.parse(process.env.LAMINA_FIT_OPTIONS ?? "null");
+  if (overrides) await page.evaluate((o) => { window.lamina.fitOptions = o; }, overrides);
   await page.fill("#fit-iterations", itArg);
   await page.fill("#fit-every", everyArg ?? itArg);
   await page.fill("#fit-workers", workersArg);

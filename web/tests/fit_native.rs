@@ -16,20 +16,22 @@ use lamina_core::fit::Silent;
 use lamina_core::material::ModelKind;
 use lamina_web::fit::{Coordinator, Prepared, Session};
 
-// `samples` 2: the paths per observation this test's held-out check was calibrated with
-// (the default was 2 then). At the default 4 the loss falls as far (3.52 → 0.20 in 8
-// steps) but on these 2-spp photos and 20 texels the one held-out capture's error then
-// rose, 0.321 → 0.333: a single 8-step trajectory on photos this noisy decides that
-// check, not the estimator.
-const OPTIONS: &str = r#"{"iterations": 12, "samples": 2, "obs_per_texel": 0, "globals_fraction": 0.5, "variance_samples": 4, "tv_weight": 0.05}"#;
+// Twenty steps of a 24-step schedule: long enough that the held-out check is the fit's and
+// not one short trajectory's. Over the first steps the one held-out capture's error goes
+// either way (after 8 steps of a 12-step schedule 0.321 → 0.281 at 2 paths per
+// observation, → 0.333 at the default 4; with 16-spp photos, too, it rose); after 20 it
+// has fallen to 0.262 at either count.
+const OPTIONS: &str = r#"{"iterations": 24, "obs_per_texel": 0, "globals_fraction": 0.5, "variance_samples": 4, "tv_weight": 0.05}"#;
+/// Steps of the first run, before the checkpoint is taken up again.
+const STEPS: usize = 20;
 
 #[test]
 fn a_tiled_refinement_lowers_the_loss_resumes_and_exports() {
     let (bundle, material) = fitdata::problem(20, 96, 80);
-    let mut run = fitdata::run(&bundle, &material, 3, OPTIONS, 8);
+    let mut run = fitdata::run(&bundle, &material, 3, OPTIONS, STEPS);
     let l = &run.losses;
     eprintln!("losses {l:?}, held-out RMSE {:?}", run.holdout);
-    assert_eq!(l.len(), 8);
+    assert_eq!(l.len(), STEPS);
     let head = l[..2].iter().sum::<f64>() / 2.0;
     let tail = l[l.len() - 2..].iter().sum::<f64>() / 2.0;
     assert!(tail < 0.8 * head, "loss {head} → {tail}");
@@ -56,15 +58,15 @@ fn a_tiled_refinement_lowers_the_loss_resumes_and_exports() {
         .iter()
         .map(|s| Session::resume(&bundle, &material, s, OPTIONS).unwrap())
         .collect();
-    assert!(sessions.iter().all(|s| s.iteration() == 8));
+    assert!(sessions.iter().all(|s| s.iteration() == STEPS));
     let width = io::read_material_zip(&material).unwrap().width;
     let mut coord = Coordinator::resume(&tiles, width, &cstate, OPTIONS).unwrap();
     for (k, s) in sessions.iter().enumerate() {
         coord.set_border(k, &s.border().unwrap()).unwrap();
     }
     fitdata::steps(&mut sessions, &mut coord, 2);
-    assert_eq!(coord.iteration(), 10);
-    assert!(sessions.iter().all(|s| s.iteration() == 10));
+    assert_eq!(coord.iteration(), STEPS + 2);
+    assert!(sessions.iter().all(|s| s.iteration() == STEPS + 2));
     // A request for the wrong iteration is one clear error.
     let stale = run.coordinator.request(0).unwrap();
     let e = sessions[0].partial(&stale).unwrap_err();

@@ -17,7 +17,14 @@ import { serveWww, launch } from "../e2e/harness.mjs";
 
 const [bundle, material, itArg = "20", workersArg = "8", everyArg] = process.argv.slice(2);
 if (!bundle || !material) {
-  console.error("usage: node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers]");
+  console.error("usage: [LAMINA_FIT_OPTIONS=JSON] node www/bench/fit.mjs BUNDLE.lamina MATERIAL.laminamat [iterations] [workers] [every]");
+  process.exit(2);
+}
+let overrides = null;
+try {
+  overrides = JSON.parse(process.env.LAMINA_FIT_OPTIONS ?? "null");
+} catch (e) {
+  console.error(`LAMINA_FIT_OPTIONS is not JSON: ${e.message}`);
   process.exit(2);
 }
 const { server, base } = await serveWww();
@@ -31,7 +38,6 @@ try {
   await page.evaluate(() => window.lamina.viewer.setView("texture:0"));
   // Layered options over the page's defaults, e.g. LAMINA_FIT_OPTIONS='{"samples":2}' (the
   // hook www/fit.js merges into the options it hands the workers).
-  const overrides = JSON.parse(process.env.LAMINA_FIT_OPTIONS ?? "null");
   if (overrides) await page.evaluate((o) => { window.lamina.fitOptions = o; }, overrides);
   await page.fill("#fit-iterations", itArg);
   await page.fill("#fit-every", everyArg ?? itArg);

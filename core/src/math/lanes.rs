@@ -1,6 +1,8 @@
 //! Three values carried through one computation: the colour channels of a path that is
 //! sampled once with one channel's parameters (hero-wavelength sampling, Wilkie et al.
-//! 2014) and evaluated for all three.
+//! 2014) and evaluated for all three. Each lane is any [`Real`]: plain values for the
+//! renderer, dual numbers (each lane's derivatives with respect to its own channel's
+//! parameters) for the layered fit's gradients.
 
 use super::Real;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
@@ -9,15 +11,15 @@ use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 /// on quantities that are equal in every lane (directions, global parameters), and
 /// [`Real::abs`], [`Real::max`], [`Real::min`] and [`Real::exprel`] work per lane.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lanes(pub [f64; 3]);
+pub struct Lanes<T = f64>(pub [T; 3]);
 
-impl Lanes {
-    #[inline]
-    fn map(self, f: impl Fn(f64) -> f64) -> Self {
-        Self(self.0.map(f))
+impl<T: Real> Lanes<T> {
+    #[inline(always)]
+    fn map(self, f: impl Fn(T) -> T) -> Self {
+        Self([f(self.0[0]), f(self.0[1]), f(self.0[2])])
     }
-    #[inline]
-    fn zip(self, o: Self, f: impl Fn(f64, f64) -> f64) -> Self {
+    #[inline(always)]
+    fn zip(self, o: Self, f: impl Fn(T, T) -> T) -> Self {
         Self([
             f(self.0[0], o.0[0]),
             f(self.0[1], o.0[1]),
@@ -26,144 +28,136 @@ impl Lanes {
     }
 }
 
-impl Add for Lanes {
+impl<T: Real> Add for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn add(self, o: Self) -> Self {
         self.zip(o, |a, b| a + b)
     }
 }
-impl Sub for Lanes {
+impl<T: Real> Sub for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn sub(self, o: Self) -> Self {
         self.zip(o, |a, b| a - b)
     }
 }
-impl Mul for Lanes {
+impl<T: Real> Mul for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn mul(self, o: Self) -> Self {
         self.zip(o, |a, b| a * b)
     }
 }
-impl Div for Lanes {
+impl<T: Real> Div for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn div(self, o: Self) -> Self {
         self.zip(o, |a, b| a / b)
     }
 }
-impl Neg for Lanes {
+impl<T: Real> Neg for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn neg(self) -> Self {
         self.map(|a| -a)
     }
 }
-impl Add<f64> for Lanes {
+impl<T: Real> Add<f64> for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn add(self, o: f64) -> Self {
         self.map(|a| a + o)
     }
 }
-impl Sub<f64> for Lanes {
+impl<T: Real> Sub<f64> for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn sub(self, o: f64) -> Self {
         self.map(|a| a - o)
     }
 }
-impl Mul<f64> for Lanes {
+impl<T: Real> Mul<f64> for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn mul(self, o: f64) -> Self {
         self.map(|a| a * o)
     }
 }
-impl Div<f64> for Lanes {
+impl<T: Real> Div<f64> for Lanes<T> {
     type Output = Self;
-    #[inline]
+    #[inline(always)]
     fn div(self, o: f64) -> Self {
         self.map(|a| a / o)
     }
 }
-impl AddAssign for Lanes {
-    #[inline]
+impl<T: Real> AddAssign for Lanes<T> {
+    #[inline(always)]
     fn add_assign(&mut self, o: Self) {
         *self = *self + o;
     }
 }
-impl SubAssign for Lanes {
-    #[inline]
+impl<T: Real> SubAssign for Lanes<T> {
+    #[inline(always)]
     fn sub_assign(&mut self, o: Self) {
         *self = *self - o;
     }
 }
-impl MulAssign for Lanes {
-    #[inline]
+impl<T: Real> MulAssign for Lanes<T> {
+    #[inline(always)]
     fn mul_assign(&mut self, o: Self) {
         *self = *self * o;
     }
 }
 
-impl Real for Lanes {
+impl<T: Real> Real for Lanes<T> {
     /// Lanes other than the hero need the full ratios `f(θ_lane) / p(θ_hero)`.
     const DIFFERENTIABLE: bool = true;
-    /// Lanes are colour channels: the globals are shared by all of them.
-    const GLOBALS_CONSTANT: bool = true;
-    #[inline]
+    /// Lanes are colour channels: the globals are shared by all of them, and constant
+    /// unless the lanes carry their derivatives.
+    const GLOBALS_CONSTANT: bool = T::GLOBALS_CONSTANT;
+    #[inline(always)]
     fn cst(v: f64) -> Self {
-        Self([v; 3])
+        Self([T::cst(v); 3])
     }
-    #[inline]
+    #[inline(always)]
     fn val(self) -> f64 {
-        self.0[0]
+        self.0[0].val()
     }
-    #[inline]
+    #[inline(always)]
     fn sqrt(self) -> Self {
-        self.map(f64::sqrt)
+        self.map(T::sqrt)
     }
-    #[inline]
+    #[inline(always)]
     fn exp(self) -> Self {
-        self.map(f64::exp)
+        self.map(T::exp)
     }
-    #[inline]
+    #[inline(always)]
     fn ln(self) -> Self {
-        self.map(f64::ln)
+        self.map(T::ln)
     }
-    #[inline]
+    #[inline(always)]
     fn powi(self, n: i32) -> Self {
         self.map(|a| a.powi(n))
     }
-    #[inline]
+    #[inline(always)]
     fn powf(self, p: f64) -> Self {
         self.map(|a| a.powf(p))
     }
-    #[inline]
+    #[inline(always)]
     fn abs(self) -> Self {
-        self.map(f64::abs)
+        self.map(T::abs)
     }
-    #[inline]
+    #[inline(always)]
     fn max(self, o: Self) -> Self {
-        self.zip(o, f64::max)
+        self.zip(o, T::max)
     }
-    #[inline]
+    #[inline(always)]
     fn min(self, o: Self) -> Self {
-        self.zip(o, f64::min)
+        self.zip(o, T::min)
     }
-    #[inline]
+    #[inline(always)]
     fn exprel(self) -> Self {
-        self.map(super::exprel_generic)
-    }
-    #[inline]
-    fn rr_magnitude(weighted: Self, _sampled: f64) -> f64 {
-        weighted.0.iter().fold(0.0, |m, x| m.max(x.abs()))
-    }
-    #[inline]
-    fn hero_mis(pr: Self) -> Self {
-        let sum = pr.0[0] + pr.0[1] + pr.0[2];
-        Self::cst(if sum > 0.0 { 3.0 / sum } else { 0.0 })
+        self.map(T::exprel)
     }
 }

@@ -98,7 +98,7 @@ use crate::layered::slab::{ChannelParams, Slab};
 use crate::layered::walk::{self, Estimator, Query, WalkConfig};
 use crate::layered::LayeredParams;
 use crate::material::{Material, ModelKind};
-use crate::math::{Dual, Lanes, Real, Sampler};
+use crate::math::{Dual, Real, Sampler};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -138,11 +138,6 @@ pub struct LayeredFitOptions {
     /// The walk's path-length limit (the paper's 32).
     pub max_bounces: u32,
     pub seed: u64,
-    /// One path for all three colour channels, sampled with one channel's parameters
-    /// drawn per path and weighted by spectral MIS ([`walk::sample_hero`]), instead of
-    /// one walk per channel (module doc, "Hero-channel paths").
-    #[serde(default = "default_hero_channel")]
-    pub hero_channel: bool,
 }
 
 impl Default for LayeredFitOptions {
@@ -164,17 +159,12 @@ impl Default for LayeredFitOptions {
             variance_ema: 0.2,
             max_bounces: 32,
             seed: 1,
-            hero_channel: default_hero_channel(),
         }
     }
 }
 
 fn default_split_tv_weight() -> f64 {
     0.003
-}
-
-fn default_hero_channel() -> bool {
-    true
 }
 
 impl LayeredFitOptions {
@@ -435,50 +425,6 @@ fn sample_prediction(
     walk::sample(slab, slab, f.wi(), Query::Point { wo: f.wo() }, cfg, rng)[0] * f.e(c)
 }
 
-/// The three channels' parameters as lanes.
-fn lanes_of<T: Real>(p: [ChannelParams<T>; 3]) -> ChannelParams<Lanes<T>> {
-    let lane = |f: &dyn Fn(&ChannelParams<T>) -> T| Lanes([f(&p[0]), f(&p[1]), f(&p[2])]);
-    ChannelParams {
-        albedo: [lane(&|q| q.albedo[0]), lane(&|q| q.albedo[1])],
-        thickness: [lane(&|q| q.thickness[0]), lane(&|q| q.thickness[1])],
-        g: [lane(&|q| q.g[0]), lane(&|q| q.g[1])],
-        roughness: [lane(&|q| q.roughness[0]), lane(&|q| q.roughness[1])],
-        ior: lane(&|q| q.ior),
-    }
-}
-
-/// A texel's stacks for hero-channel paths: each channel's alone (the heroes) and all
-/// three as lanes, at the parameters the paths are sampled with.
-struct HeroSlabs {
-    heroes: [Slab<f64>; 3],
-    lanes: Slab<Lanes>,
-}
-
-impl HeroSlabs {
-    fn new(ch: [ChannelParams<f64>; 3]) -> Self {
-        Self {
-            heroes: ch.map(|p| Slab::new(&p)),
-            lanes: Slab::new(&lanes_of(ch)),
-        }
-    }
-
-    /// One hero-channel path's estimate of an observation's prediction `F · E`, every
-    /// channel, in a quarter drawn by [`pick_frame`], evaluated with `slab`'s parameters.
-    fn sample<T: Real>(
-        &self,
-        slab: &Slab<Lanes<T>>,
-        o: &Obs,
-        cfg: WalkConfig,
-        rng: &mut Sampler,
-    ) -> [T; 3] {
-        let h = ((rng.next_f64() * 3.0) as usize).min(2);
-        let f = pick_frame(o, rng);
-        let q = Query::Point { wo: f.wo() };
-        let x = walk::sample_hero(slab, &self.heroes[h], &self.lanes, f.wi(), q, cfg, rng)[0];
-        [x.0[0] * f.e(0), x.0[1] * f.e(1), x.0[2] * f.e(2)]
-    }
-}
-
 /// One texel's share of a step.
 #[derive(Clone, Debug, Default)]
 struct TexelGrad {
@@ -543,167 +489,81 @@ fn texel_gradient(
     }
     out.updates = idx.iter().map(|&j| (j, stats[j as usize])).collect();
     let gscale = factor / opts.globals_fraction;
-    let terms = Terms {
-        list,
-        stats,
-        idx: &idx,
-        opts,
-        scale,
-        factor,
-        gscale,
-    };
-    if opts.hero_channel {
-        let p = [0, 1, 2].map(|c| channel(at.eval, at.g_eval, c));
-        let base = HeroSlabs::new([0, 1, 2].map(|c| channel(at.base, at.g_base, c)));
+    for c in 0..3 {
+        let p0 = channel(at.base, at.g_base, c);
+        let p = channel(at.eval, at.g_eval, c);
         if full {
-            terms.hero::<Dual<9>>(p, &base, &mut rng, &mut out);
+            channel_terms::<Dual<9>>(
+                list, stats, &idx, &p, &p0, c, opts, scale, factor, gscale, &mut rng, &mut out,
+            );
         } else {
-            terms.hero::<TexDual>(p, &base, &mut rng, &mut out);
-        }
-    } else {
-        for c in 0..3 {
-            let p0 = channel(at.base, at.g_base, c);
-            let p = channel(at.eval, at.g_eval, c);
-            if full {
-                terms.channel::<Dual<9>>(&p, &p0, c, &mut rng, &mut out);
-            } else {
-                terms.channel::<TexDual>(&p, &p0, c, &mut rng, &mut out);
-            }
+            channel_terms::<TexDual>(
+                list, stats, &idx, &p, &p0, c, opts, scale, factor, gscale, &mut rng, &mut out,
+            );
         }
     }
     out
 }
 
-/// What every observation's terms of one texel's step share.
-struct Terms<'a> {
-    list: &'a [Obs],
-    stats: &'a [ObsStat],
-    /// The observations used this step (indices into `list`).
-    idx: &'a [u32],
-    opts: &'a LayeredFitOptions,
+#[allow(clippy::too_many_arguments)]
+fn channel_terms<T: Parts>(
+    list: &[Obs],
+    stats: &[ObsStat],
+    idx: &[u32],
+    p: &ChannelParams<f64>,
+    p0: &ChannelParams<f64>,
+    c: usize,
+    opts: &LayeredFitOptions,
     scale: f64,
-    /// The rescaling for the subset of observations, and for the fraction of texels that
-    /// carry the globals' derivatives.
     factor: f64,
     gscale: f64,
-}
-
-/// One observation's channel over a step's paths: the two halves' estimates (with
-/// derivatives) and the plain sums of the paths and of their squares.
-struct Halves<T> {
-    a: T,
-    b: T,
-    sum: f64,
-    sum2: f64,
-}
-
-impl<T: Real> Halves<T> {
-    fn new() -> Self {
-        Self {
-            a: T::cst(0.0),
-            b: T::cst(0.0),
-            sum: 0.0,
-            sum2: 0.0,
-        }
-    }
-    /// Path `i` of `s` (the first `s / 2` form half A).
-    fn add(&mut self, i: usize, s: usize, x: T) {
-        if i < s / 2 {
-            self.a += x;
-        } else {
-            self.b += x;
-        }
-        let v = x.val();
-        self.sum += v;
-        self.sum2 += v * v;
-    }
-}
-
-impl Terms<'_> {
-    /// Channel `c`'s paths: one walk per path, sampled with `p0` (the base point),
-    /// evaluated at `p`.
-    fn channel<T: Parts>(
-        &self,
-        p: &ChannelParams<f64>,
-        p0: &ChannelParams<f64>,
-        c: usize,
-        rng: &mut Sampler,
-        out: &mut TexelGrad,
-    ) {
-        let slab = Slab::new(&T::seed(p));
-        let slab0 = Slab::new(p0);
-        let cfg = self.opts.walk();
-        let s = self.opts.samples as usize;
-        for (u, &j) in self.idx.iter().enumerate() {
-            let o = &self.list[j as usize];
-            let mut h = Halves::<T>::new();
-            for i in 0..s {
-                let f = pick_frame(o, rng);
-                let q = Query::Point { wo: f.wo() };
-                h.add(
-                    i,
-                    s,
-                    walk::sample(&slab, &slab0, f.wi(), q, cfg, rng)[0] * f.e(c),
-                );
+    rng: &mut Sampler,
+    out: &mut TexelGrad,
+) {
+    let slab = Slab::new(&T::seed(p));
+    let slab0 = Slab::new(p0);
+    let cfg = opts.walk();
+    let s = opts.samples as usize;
+    let half = s / 2;
+    let beta = opts.variance_ema as f32;
+    for (u, &j) in idx.iter().enumerate() {
+        let o = &list[j as usize];
+        let (mut sa, mut sb) = (T::cst(0.0), T::cst(0.0));
+        let (mut sum, mut sum2) = (0.0, 0.0);
+        for i in 0..s {
+            let f = pick_frame(o, rng);
+            let e = f.e(c);
+            let x =
+                walk::sample(&slab, &slab0, f.wi(), Query::Point { wo: f.wo() }, cfg, rng)[0] * e;
+            if i < half {
+                sa += x;
+            } else {
+                sb += x;
             }
-            self.observation(u, c, &h, out);
+            let v = x.val();
+            sum += v;
+            sum2 += v * v;
         }
-    }
-
-    /// Every channel's paths at once: hero-channel paths sampled at `base`, evaluated at
-    /// `p` (per channel).
-    fn hero<T: Parts>(
-        &self,
-        p: [ChannelParams<f64>; 3],
-        base: &HeroSlabs,
-        rng: &mut Sampler,
-        out: &mut TexelGrad,
-    ) {
-        let slab = Slab::new(&lanes_of(p.map(|q| T::seed(&q))));
-        let cfg = self.opts.walk();
-        let s = self.opts.samples as usize;
-        for (u, &j) in self.idx.iter().enumerate() {
-            let o = &self.list[j as usize];
-            let mut h = [Halves::<T>::new(), Halves::new(), Halves::new()];
-            for i in 0..s {
-                let x = base.sample(&slab, o, cfg, rng);
-                for (hc, xc) in h.iter_mut().zip(x) {
-                    hc.add(i, s, xc);
-                }
-            }
-            for (c, hc) in h.iter().enumerate() {
-                self.observation(u, c, hc, out);
-            }
-        }
-    }
-
-    /// The `u`-th used observation's channel `c`: its loss, gradient and table update.
-    fn observation<T: Parts>(&self, u: usize, c: usize, h: &Halves<T>, out: &mut TexelGrad) {
-        let opts = self.opts;
-        let s = opts.samples as usize;
-        let half = s / 2;
-        let j = self.idx[u] as usize;
-        let (va, da) = (h.a / half as f64).parts();
-        let (vb, db) = (h.b / (s - half) as f64).parts();
-        let y = f64::from(self.list[j].radiance[c]);
-        let w = weight(opts.loss, &self.stats[j], c, opts.samples, self.scale, y);
+        let (va, da) = (sa / half as f64).parts();
+        let (vb, db) = (sb / (s - half) as f64).parts();
+        let y = f64::from(o.radiance[c]);
+        let w = weight(opts.loss, &stats[j as usize], c, opts.samples, scale, y);
         let (ra, rb) = (va - y, vb - y);
-        out.loss += self.factor * w * ra * rb;
-        let k = self.factor * w;
+        out.loss += factor * w * ra * rb;
+        let k = factor * w;
         for q in 0..4 {
             out.grad[q * 3 + c] += k * (ra * db[q] + rb * da[q]);
         }
         if T::FULL {
-            let kg = self.gscale * w;
+            let kg = gscale * w;
             // PARAM_NAMES: g_front 4, g_back 5, roughness_front 6, roughness_back 7, ior 8.
             for (gi, q) in [6, 7, 4, 5, 8].into_iter().enumerate() {
                 out.glob[gi] += kg * (ra * db[q] + rb * da[q]);
             }
         }
         // The table's moving average (used from the next step on).
-        let beta = opts.variance_ema as f32;
-        let mean = (h.sum / s as f64) as f32;
-        let var = ((h.sum2 - h.sum * h.sum / s as f64) / (s - 1) as f64).max(0.0) as f32;
+        let mean = (sum / s as f64) as f32;
+        let var = ((sum2 - sum * sum / s as f64) / (s - 1) as f64).max(0.0) as f32;
         let st = &mut out.updates[u].1;
         st.mean[c] += beta * (mean - st.mean[c]);
         st.var[c] += beta * (var - st.var[c]);
@@ -811,42 +671,17 @@ fn measure_stats(
             opts.seed ^ 0x7ab1_e000,
             texel_stream(state.iteration, state.key(obs, k)),
         );
-        let moments = |sum: f64, sum2: f64| {
-            let mean = (sum / n as f64) as f32;
-            let var = ((sum2 - sum * sum / n as f64) / (n - 1) as f64).max(0.0) as f32;
-            (mean, var)
-        };
-        if opts.hero_channel {
-            // The paths the steps draw: the table is the variance of their estimator.
-            let hs = HeroSlabs::new([0, 1, 2].map(|c| channel(&tex[k], &g, c)));
+        for c in 0..3 {
+            let slab = Slab::new(&channel(&tex[k], &g, c));
             for (o, st) in list.iter().zip(out.iter_mut()) {
-                let (mut sum, mut sum2) = ([0.0; 3], [0.0; 3]);
+                let (mut sum, mut sum2) = (0.0, 0.0);
                 for _ in 0..n {
-                    for (c, v) in hs
-                        .sample(&hs.lanes, o, cfg, &mut rng)
-                        .into_iter()
-                        .enumerate()
-                    {
-                        sum[c] += v;
-                        sum2[c] += v * v;
-                    }
+                    let v = sample_prediction(&slab, o, c, cfg, &mut rng);
+                    sum += v;
+                    sum2 += v * v;
                 }
-                for c in 0..3 {
-                    (st.mean[c], st.var[c]) = moments(sum[c], sum2[c]);
-                }
-            }
-        } else {
-            for c in 0..3 {
-                let slab = Slab::new(&channel(&tex[k], &g, c));
-                for (o, st) in list.iter().zip(out.iter_mut()) {
-                    let (mut sum, mut sum2) = (0.0, 0.0);
-                    for _ in 0..n {
-                        let v = sample_prediction(&slab, o, c, cfg, &mut rng);
-                        sum += v;
-                        sum2 += v * v;
-                    }
-                    (st.mean[c], st.var[c]) = moments(sum, sum2);
-                }
+                st.mean[c] = (sum / n as f64) as f32;
+                st.var[c] = ((sum2 - sum * sum / n as f64) / (n - 1) as f64).max(0.0) as f32;
             }
         }
     });
@@ -1321,17 +1156,7 @@ pub(crate) mod tests {
         res: usize,
         samples: u64,
     ) -> (Observations, Vec<TexelParams>, LayeredGlobals) {
-        synthetic_of("example:leaf", res, samples)
-    }
-
-    /// [`synthetic`] of another built-in material.
-    pub(crate) fn synthetic_of(
-        name: &str,
-        res: usize,
-        samples: u64,
-    ) -> (Observations, Vec<TexelParams>, LayeredGlobals) {
-        let truth = crate::examples::make(name, ModelKind::Layered, res, 3).unwrap();
-        let p = testkit::problem_of(truth, 204, 170, 1);
+        let p = testkit::problem(ModelKind::Layered, res, 1);
         let mut o = p.observations();
         let g = |n: &str| p.truth.globals[n];
         let globals = LayeredGlobals {
@@ -1599,20 +1424,11 @@ pub(crate) mod tests {
     #[test]
     fn variance_weights_are_inverse_variances_of_the_rendered_value() {
         // The table's weight of an observation is 1/Var of the rendered value F̂·E with
-        // `samples` paths, checked against the spread of independent renders made with
-        // the paths the steps draw: hero-channel paths (the default) or one walk per
-        // channel.
-        for hero_channel in [true, false] {
-            weights_match_render_variances(hero_channel);
-        }
-    }
-
-    fn weights_match_render_variances(hero_channel: bool) {
+        // `samples` paths, checked against the spread of independent renders.
         let (o, init) = tiny();
         let opts = LayeredFitOptions {
             samples: 2,
             variance_samples: 200_000,
-            hero_channel,
             ..Default::default()
         };
         let state = start(&o, &init, &opts, &Silent).unwrap();
@@ -1620,39 +1436,26 @@ pub(crate) mod tests {
         let k = 2;
         let list = o.of(k);
         let p = layered_params(&init.texels[k], &init.globals);
-        let slabs = [0, 1, 2].map(|c| Slab::new(&p.channel(c)));
-        let hs = HeroSlabs::new([0, 1, 2].map(|c| p.channel(c)));
-        // One path's estimate of every channel.
-        let path = |ob: &Obs, rng: &mut Sampler| -> [f64; 3] {
-            if hero_channel {
-                hs.sample(&hs.lanes, ob, cfg, rng)
-            } else {
-                [0, 1, 2].map(|c| sample_prediction(&slabs[c], ob, c, cfg, rng))
-            }
-        };
         // Pairs where the Monte Carlo variance, not the floors, sets the weight.
         let mut variance_dominated = 0;
         for (j, ob) in list.iter().enumerate() {
             let st = state.stats()[o.offsets[k] as usize + j];
             let mut rng = Sampler::new(1234, j as u64);
-            // Independent renders of `samples` paths each; also the single paths'
-            // moments, for the standard error of the variances.
-            let reps = 80_000;
-            let mut renders = vec![Vec::new(); 3];
-            let mut paths = vec![Vec::new(); 3];
-            for _ in 0..reps {
-                let mut v = [0.0; 3];
-                for _ in 0..opts.samples {
-                    for (c, x) in path(ob, &mut rng).into_iter().enumerate() {
-                        v[c] += x;
-                        paths[c].push(x);
-                    }
-                }
-                for c in 0..3 {
-                    renders[c].push(v[c] / f64::from(opts.samples));
-                }
-            }
             for c in 0..3 {
+                let slab = Slab::new(&p.channel(c));
+                // Independent renders of `samples` paths each; also the single paths'
+                // moments, for the standard error of the variances.
+                let reps = 80_000;
+                let (mut renders, mut paths) = (Vec::with_capacity(reps), Vec::new());
+                for _ in 0..reps {
+                    let mut v = 0.0;
+                    for _ in 0..opts.samples {
+                        let x = sample_prediction(&slab, ob, c, cfg, &mut rng);
+                        v += x;
+                        paths.push(x);
+                    }
+                    renders.push(v / f64::from(opts.samples));
+                }
                 // Variance and the relative standard error of a variance estimate from n
                 // values, √((μ4/σ⁴ − 1)/n), with central moments.
                 let moments = |x: &[f64]| {
@@ -1662,8 +1465,8 @@ pub(crate) mod tests {
                     let k = x.iter().map(|a| (a - m).powi(4)).sum::<f64>() / n / (v * v);
                     (m, v, k)
                 };
-                let (mean, var, kurt) = moments(&renders[c]);
-                let (_, _, kurt1) = moments(&paths[c]);
+                let (mean, var, kurt) = moments(&renders);
+                let (_, _, kurt1) = moments(&paths);
                 let se_emp = ((kurt - 1.0) / reps as f64).sqrt();
                 let se_tab = ((kurt1 - 1.0) / f64::from(opts.variance_samples)).sqrt();
                 let tol = 4.5 * (se_emp * se_emp + se_tab * se_tab).sqrt();
@@ -1683,7 +1486,7 @@ pub(crate) mod tests {
                 let ratio = w * (var + floors);
                 assert!(
                     (ratio - 1.0).abs() < tol,
-                    "hero {hero_channel}, observation {j} channel {c}: weight × variance = {ratio} ± {tol} (var {var})"
+                    "observation {j} channel {c}: weight × variance = {ratio} ± {tol} (var {var})"
                 );
                 assert!(tol < 0.3, "tolerance {tol}");
                 if floors < 0.05 * var {
@@ -1864,47 +1667,40 @@ pub(crate) mod tests {
     #[ignore = "timing: run with --ignored --nocapture"]
     fn full_size_step_time() {
         // The small synthetic problem's observations tiled to example:leaf's texel count
-        // at 256² (21 975 texels in the mask), default options; the leaf's and the paper's
-        // parameters.
-        for name in ["example:leaf", "example:paper"] {
-            let (small, truth, tg) = synthetic_of(name, 16, 16);
-            let n = 21_975;
-            let mut o = Observations {
-                width: 233,
-                height: 256,
-                offsets: vec![0],
-                ..Default::default()
-            };
-            let mut texels = Vec::new();
-            for t in 0..n {
-                let k = t % small.len();
-                o.texels.push(t as u32);
-                o.obs.extend_from_slice(small.of(k));
-                o.offsets.push(o.obs.len() as u32);
-                texels.push(truth[k]);
-            }
-            let init = LayeredStart {
-                globals: tg,
-                texels,
-            };
-            for hero_channel in [true, false] {
-                let opts = LayeredFitOptions {
-                    hero_channel,
-                    ..Default::default()
-                };
-                let t0 = Instant::now();
-                let mut state = start(&o, &init, &opts, &Silent).unwrap();
-                let ts = t0.elapsed().as_secs_f64();
-                let t1 = Instant::now();
-                let steps = 3;
-                for _ in 0..steps {
-                    step(&mut state, &o, &opts, &Silent).unwrap();
-                }
-                let per = t1.elapsed().as_secs_f64() / steps as f64;
-                eprintln!(
-            "{}: {n} texels, {} observations ({:.1} per texel); start (variance table, {} paths) {ts:.1}s; \
-             {per:.2}s per iteration ({} obs per texel, {} samples, globals fraction {}, hero channel {hero_channel}), {} threads",
-            name,
+        // at 256² (21 975 texels in the mask), default options.
+        let (small, truth, tg) = synthetic(16, 16);
+        let n = 21_975;
+        let mut o = Observations {
+            width: 233,
+            height: 256,
+            offsets: vec![0],
+            ..Default::default()
+        };
+        let mut texels = Vec::new();
+        for t in 0..n {
+            let k = t % small.len();
+            o.texels.push(t as u32);
+            o.obs.extend_from_slice(small.of(k));
+            o.offsets.push(o.obs.len() as u32);
+            texels.push(truth[k]);
+        }
+        let init = LayeredStart {
+            globals: tg,
+            texels,
+        };
+        let opts = LayeredFitOptions::default();
+        let t0 = Instant::now();
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        let ts = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let steps = 3;
+        for _ in 0..steps {
+            step(&mut state, &o, &opts, &Silent).unwrap();
+        }
+        let per = t1.elapsed().as_secs_f64() / steps as f64;
+        eprintln!(
+            "{n} texels, {} observations ({:.1} per texel); start (variance table, {} paths) {ts:.1}s; \
+             {per:.2}s per iteration ({} obs per texel, {} samples, globals fraction {}), {} threads",
             o.obs.len(),
             o.obs.len() as f64 / n as f64,
             opts.variance_samples,
@@ -1913,7 +1709,5 @@ pub(crate) mod tests {
             opts.globals_fraction,
             std::thread::available_parallelism().map_or(1, |n| n.get())
         );
-            }
-        }
     }
 }

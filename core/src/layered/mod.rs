@@ -251,7 +251,7 @@ pub fn eval_sample_hero(
     };
     let slab = Slab::new(&lanes);
     let slab0 = Slab::new(&p.channel(hero));
-    walk::sample_hero(&slab, &slab0, &slab, wi, Query::Point { wo }, cfg, rng)[0].0
+    walk::sample(&slab, &slab0, wi, Query::Point { wo }, cfg, rng)[0].0
 }
 
 /// One path sample of `F(wi, wo)` per channel, one walk per channel.

@@ -40,7 +40,7 @@ use super::preintegral::{segment_piece, Exit};
 use super::slab::{layer_of, Slab};
 use crate::bsdf::dielectric::RoughDielectric;
 use crate::bsdf::hg;
-use crate::math::{Lanes, Real, Sampler, V3};
+use crate::math::{Real, Sampler, V3};
 
 /// Which estimator of `model.md` to use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -75,9 +75,6 @@ const RR_START: u32 = 6;
 struct Walk<'a, T: Real> {
     slab: &'a Slab<T>,
     slab0: &'a Slab<f64>,
-    /// Hero-channel walks: every lane's parameters where the paths are sampled, for the
-    /// spectral MIS weights ([`sample_hero`]); `slab0` is one of its lanes.
-    lanes0: Option<&'a Slab<Lanes>>,
     cfg: WalkConfig,
     rng: &'a mut Sampler,
     /// 1 where interfaces are real scattering vertices, 0 when index-matched.
@@ -102,7 +99,6 @@ pub fn sample<T: Real>(
     let mut walk = Walk {
         slab,
         slab0,
-        lanes0: None,
         cfg,
         rng,
         n_if: u32::from(!slab0.index_matched),
@@ -111,51 +107,6 @@ pub fn sample<T: Real>(
     };
     walk.run(wi, query);
     walk.tally
-}
-
-/// One path sample for all three colour channels at once (spectral MIS, Wilkie et al.
-/// 2014): the path is sampled with the parameters of one channel, `hero` (lane `h` of
-/// `lanes0`, drawn uniformly by the caller), and evaluated for every lane with `slab`'s
-/// parameters; each lane's contribution is weighted by the balance heuristic
-/// `3 p_h / Σ_k p_k` over the three lanes' path densities, taken at `lanes0` — where the
-/// paths are sampled — so that lane `c`'s estimate `f_c(θ) · 3 / Σ_k p_k(θ₀)` is unbiased
-/// for `F_c(θ)` at any `θ`, and its derivatives (lane types of duals) are those of the
-/// expectation, the MIS weight being a constant of the path. Only the free-flight
-/// distances have densities that differ between channels: the interfaces and phase
-/// functions are shared (`model.md`'s globals).
-pub fn sample_hero<T: Real>(
-    slab: &Slab<Lanes<T>>,
-    hero: &Slab<f64>,
-    lanes0: &Slab<Lanes>,
-    wi: V3<f64>,
-    query: Query,
-    cfg: WalkConfig,
-    rng: &mut Sampler,
-) -> [Lanes<T>; 2] {
-    let mut walk = Walk {
-        slab,
-        slab0: hero,
-        lanes0: Some(lanes0),
-        cfg,
-        rng,
-        n_if: u32::from(!hero.index_matched),
-        tally: [Lanes::cst(0.0); 2],
-        connection: None,
-    };
-    walk.run(wi, query);
-    walk.tally
-}
-
-/// The balance heuristic `n / Σ pr` from the ratios `pr` of every lane's path density
-/// to the hero's.
-#[inline]
-fn hero_mis(pr: Lanes) -> f64 {
-    let sum = pr.0[0] + pr.0[1] + pr.0[2];
-    if sum > 0.0 {
-        3.0 / sum
-    } else {
-        0.0
-    }
 }
 
 /// `f̃(a, b) |b.z| / pdf` for a direction sampled by refraction or reflection; for `f64`
@@ -203,7 +154,7 @@ impl<T: Real> Walk<'_, T> {
     }
 
     fn run(&mut self, wi: V3<f64>, query: Query) {
-        let (slab, slab0, lanes0) = (self.slab, self.slab0, self.lanes0);
+        let (slab, slab0) = (self.slab, self.slab0);
         let max = self.cfg.max_bounces;
         let matched = slab0.index_matched;
         let entry_back = wi.z < 0.0;
@@ -244,15 +195,9 @@ impl<T: Real> Walk<'_, T> {
         };
         let mut u = if entry_back { 2.0 } else { 0.0 };
         let mut from_interface = true;
-        // Hero walks: the ratio of each lane's path density to the hero's at the sampled
-        // values (distances are the only factors whose density differs between colour
-        // channels), its balance-heuristic weight `mis`, and each lane's throughput at
-        // the sampled values, which Russian roulette looks at (its largest lane, weighted,
-        // so that a dark hero channel does not kill, and then inflate, the paths of
-        // bright ones). Without lanes, `mis` is 1 and roulette looks at `w0`.
-        let mut pr = Lanes::cst(1.0);
-        let mut mis = 1.0;
-        let mut w0l = Lanes::cst(w0);
+        // Lane types: the ratio of each lane's path density to the hero's (distances
+        // are the only factors whose density differs between colour channels).
+        let mut pr = T::cst(1.0);
         let preint = self.cfg.estimator == Estimator::Preintegrated;
 
         loop {
@@ -263,8 +208,6 @@ impl<T: Real> Walk<'_, T> {
             let deeper = d.z < 0.0;
             let s0 = slab.depth(u);
             let s0v = slab0.depth(u);
-            // The lanes' depths where the paths are sampled (hero walks).
-            let s0m = lanes0.map(|m| m.depth(u));
             let (s_end, s_end0) = if deeper {
                 (slab.total_depth(), slab0.total_depth())
             } else {
@@ -272,7 +215,7 @@ impl<T: Real> Walk<'_, T> {
             };
 
             if preint {
-                let wm = w * mis;
+                let wm = w * T::hero_mis(pr);
                 if from_interface && k + self.n_if <= max {
                     let tr = (-(s_end - s0).abs() / mu).exp();
                     self.direct_exit(query, deeper, d, wm * tr);
@@ -294,20 +237,10 @@ impl<T: Real> Walk<'_, T> {
                 if T::DIFFERENTIABLE {
                     let reach = (-((s_end - s0).abs() - (s_end0 - s0v).abs()) / mu).exp();
                     w *= reach;
-                }
-                if let (Some(m), Some(s0m)) = (lanes0, s0m) {
-                    let s_endm = if deeper {
-                        m.total_depth()
-                    } else {
-                        Lanes::cst(0.0)
-                    };
-                    let reach = (-((s_endm - s0m).abs() - (s_end0 - s0v).abs()) / mu).exp();
                     pr *= reach;
-                    w0l *= reach;
-                    mis = hero_mis(pr);
                 }
                 if !preint && from_interface && k + self.n_if <= max {
-                    self.direct_exit(query, deeper, d, w * mis);
+                    self.direct_exit(query, deeper, d, w * T::hero_mis(pr));
                 }
                 // Internal reflection (vertex k+1), worth it only if an exit can follow.
                 if matched || k + 2 > max {
@@ -320,7 +253,6 @@ impl<T: Real> Walk<'_, T> {
                 };
                 w *= ratio(iface, iface0, a, b, wr, false);
                 w0 *= wr;
-                w0l = w0l * wr;
                 d = b;
                 k += 1;
                 u = if deeper { 2.0 } else { 0.0 };
@@ -334,40 +266,27 @@ impl<T: Real> Walk<'_, T> {
                     let ds0 = (slab0.depth(u_new) - s0v).abs();
                     let dist = (slab.thickness[l] / slab0.thickness[l]) * (-(ds - ds0) / mu).exp();
                     w *= slab.albedo[l] * dist;
+                    pr *= dist;
                 } else {
                     w *= slab.albedo[l];
-                }
-                if let (Some(m), Some(s0m)) = (lanes0, s0m) {
-                    let ds = (m.depth(u_new) - s0m).abs();
-                    let ds0 = (slab0.depth(u_new) - s0v).abs();
-                    let dist = (m.thickness[l] / slab0.thickness[l]) * (-(ds - ds0) / mu).exp();
-                    pr *= dist;
-                    w0l *= m.albedo[l] * dist;
-                    mis = hero_mis(pr);
                 }
                 w0 *= slab0.albedo[l];
                 k += 1;
                 u = u_new;
                 if !preint && k + self.n_if <= max {
-                    self.vertex_connection(query, u, d, w * mis);
+                    self.vertex_connection(query, u, d, w * T::hero_mis(pr));
                 }
                 if k + 1 + self.n_if > max {
                     return;
                 }
                 if k >= RR_START {
-                    let magnitude = if lanes0.is_some() {
-                        w0l.0.iter().fold(0.0, |m: f64, x| m.max(x.abs())) * mis
-                    } else {
-                        w0.abs()
-                    };
-                    let q = magnitude.min(1.0);
+                    let q = T::rr_magnitude(w * T::hero_mis(pr), w0).min(1.0);
                     if q < 0.5 {
                         if self.rng.next_f64() >= q {
                             return;
                         }
                         w = w / q;
                         w0 /= q;
-                        w0l = w0l / q;
                     }
                 }
                 let d_new = hg::sample(d, slab0.g[l], self.rng.next_2d());

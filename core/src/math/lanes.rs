@@ -1,8 +1,6 @@
 //! Three values carried through one computation: the colour channels of a path that is
 //! sampled once with one channel's parameters (hero-wavelength sampling, Wilkie et al.
-//! 2014) and evaluated for all three. Each lane is any [`Real`]: plain values for the
-//! renderer, dual numbers (each lane's derivatives with respect to its own channel's
-//! parameters) for the layered fit's gradients.
+//! 2014) and evaluated for all three.
 
 use super::Real;
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
@@ -11,15 +9,15 @@ use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 /// on quantities that are equal in every lane (directions, global parameters), and
 /// [`Real::abs`], [`Real::max`], [`Real::min`] and [`Real::exprel`] work per lane.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lanes<T = f64>(pub [T; 3]);
+pub struct Lanes(pub [f64; 3]);
 
-impl<T: Real> Lanes<T> {
-    #[inline(always)]
-    fn map(self, f: impl Fn(T) -> T) -> Self {
-        Self([f(self.0[0]), f(self.0[1]), f(self.0[2])])
+impl Lanes {
+    #[inline]
+    fn map(self, f: impl Fn(f64) -> f64) -> Self {
+        Self(self.0.map(f))
     }
-    #[inline(always)]
-    fn zip(self, o: Self, f: impl Fn(T, T) -> T) -> Self {
+    #[inline]
+    fn zip(self, o: Self, f: impl Fn(f64, f64) -> f64) -> Self {
         Self([
             f(self.0[0], o.0[0]),
             f(self.0[1], o.0[1]),
@@ -28,136 +26,144 @@ impl<T: Real> Lanes<T> {
     }
 }
 
-impl<T: Real> Add for Lanes<T> {
+impl Add for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn add(self, o: Self) -> Self {
         self.zip(o, |a, b| a + b)
     }
 }
-impl<T: Real> Sub for Lanes<T> {
+impl Sub for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn sub(self, o: Self) -> Self {
         self.zip(o, |a, b| a - b)
     }
 }
-impl<T: Real> Mul for Lanes<T> {
+impl Mul for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn mul(self, o: Self) -> Self {
         self.zip(o, |a, b| a * b)
     }
 }
-impl<T: Real> Div for Lanes<T> {
+impl Div for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn div(self, o: Self) -> Self {
         self.zip(o, |a, b| a / b)
     }
 }
-impl<T: Real> Neg for Lanes<T> {
+impl Neg for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn neg(self) -> Self {
         self.map(|a| -a)
     }
 }
-impl<T: Real> Add<f64> for Lanes<T> {
+impl Add<f64> for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn add(self, o: f64) -> Self {
         self.map(|a| a + o)
     }
 }
-impl<T: Real> Sub<f64> for Lanes<T> {
+impl Sub<f64> for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn sub(self, o: f64) -> Self {
         self.map(|a| a - o)
     }
 }
-impl<T: Real> Mul<f64> for Lanes<T> {
+impl Mul<f64> for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn mul(self, o: f64) -> Self {
         self.map(|a| a * o)
     }
 }
-impl<T: Real> Div<f64> for Lanes<T> {
+impl Div<f64> for Lanes {
     type Output = Self;
-    #[inline(always)]
+    #[inline]
     fn div(self, o: f64) -> Self {
         self.map(|a| a / o)
     }
 }
-impl<T: Real> AddAssign for Lanes<T> {
-    #[inline(always)]
+impl AddAssign for Lanes {
+    #[inline]
     fn add_assign(&mut self, o: Self) {
         *self = *self + o;
     }
 }
-impl<T: Real> SubAssign for Lanes<T> {
-    #[inline(always)]
+impl SubAssign for Lanes {
+    #[inline]
     fn sub_assign(&mut self, o: Self) {
         *self = *self - o;
     }
 }
-impl<T: Real> MulAssign for Lanes<T> {
-    #[inline(always)]
+impl MulAssign for Lanes {
+    #[inline]
     fn mul_assign(&mut self, o: Self) {
         *self = *self * o;
     }
 }
 
-impl<T: Real> Real for Lanes<T> {
+impl Real for Lanes {
     /// Lanes other than the hero need the full ratios `f(θ_lane) / p(θ_hero)`.
     const DIFFERENTIABLE: bool = true;
-    /// Lanes are colour channels: the globals are shared by all of them, and constant
-    /// unless the lanes carry their derivatives.
-    const GLOBALS_CONSTANT: bool = T::GLOBALS_CONSTANT;
-    #[inline(always)]
+    /// Lanes are colour channels: the globals are shared by all of them.
+    const GLOBALS_CONSTANT: bool = true;
+    #[inline]
     fn cst(v: f64) -> Self {
-        Self([T::cst(v); 3])
+        Self([v; 3])
     }
-    #[inline(always)]
+    #[inline]
     fn val(self) -> f64 {
-        self.0[0].val()
+        self.0[0]
     }
-    #[inline(always)]
+    #[inline]
     fn sqrt(self) -> Self {
-        self.map(T::sqrt)
+        self.map(f64::sqrt)
     }
-    #[inline(always)]
+    #[inline]
     fn exp(self) -> Self {
-        self.map(T::exp)
+        self.map(f64::exp)
     }
-    #[inline(always)]
+    #[inline]
     fn ln(self) -> Self {
-        self.map(T::ln)
+        self.map(f64::ln)
     }
-    #[inline(always)]
+    #[inline]
     fn powi(self, n: i32) -> Self {
         self.map(|a| a.powi(n))
     }
-    #[inline(always)]
+    #[inline]
     fn powf(self, p: f64) -> Self {
         self.map(|a| a.powf(p))
     }
-    #[inline(always)]
+    #[inline]
     fn abs(self) -> Self {
-        self.map(T::abs)
+        self.map(f64::abs)
     }
-    #[inline(always)]
+    #[inline]
     fn max(self, o: Self) -> Self {
-        self.zip(o, T::max)
+        self.zip(o, f64::max)
     }
-    #[inline(always)]
+    #[inline]
     fn min(self, o: Self) -> Self {
-        self.zip(o, T::min)
+        self.zip(o, f64::min)
     }
-    #[inline(always)]
+    #[inline]
     fn exprel(self) -> Self {
-        self.map(T::exprel)
+        self.map(super::exprel_generic)
+    }
+    #[inline]
+    fn rr_magnitude(weighted: Self, _sampled: f64) -> f64 {
+        weighted.0.iter().fold(0.0, |m, x| m.max(x.abs()))
+    }
+    #[inline]
+    fn hero_mis(pr: Self) -> Self {
+        let sum = pr.0[0] + pr.0[1] + pr.0[2];
+        Self::cst(if sum > 0.0 { 3.0 / sum } else { 0.0 })
     }
 }

@@ -74,6 +74,19 @@ pub trait Real:
     fn exprel(self) -> Self {
         super::exprel_generic(self)
     }
+    /// The multiple-importance weight of a path sampled with one lane's parameters (the
+    /// "hero") from the ratios `pr` of every lane's path density to the hero's: the
+    /// balance heuristic `n / Σ pr`. Types without lanes return 1.
+    fn hero_mis(_pr: Self) -> Self {
+        Self::cst(1.0)
+    }
+    /// The throughput Russian roulette compares with: by default the weight at the
+    /// sampled values, `sampled` (so a path does not depend on where derivatives are
+    /// taken); lane types use their largest MIS-weighted lane, `weighted`, so that a dark
+    /// hero channel does not kill, and then inflate, the paths of bright ones.
+    fn rr_magnitude(_weighted: Self, sampled: f64) -> f64 {
+        sampled.abs()
+    }
 }
 
 impl Real for f64 {

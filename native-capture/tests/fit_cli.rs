@@ -130,11 +130,38 @@ fn fit_a_small_basic_bundle_and_resume() {
         Some(rounds.iter().any(|r| r["kept"] == true)),
         "{detail}"
     );
+    // The training residuals: one entry per training capture that saw the sheet (the 36
+    // not held out), each with its kind and, with `--truth`, the truth's on the same
+    // observations; the means per kind.
+    let training = &fit["training"];
+    let per = training["captures"].as_array().unwrap();
+    assert!(per.len() > 30 && per.len() <= 36, "{training}");
+    let kinds = [
+        "front_reflection",
+        "back_reflection",
+        "transmission_from_front",
+        "transmission_from_back",
+    ];
+    for c in per {
+        assert!(kinds.contains(&c["kind"].as_str().unwrap()), "{c}");
+        assert!(c["observations"].as_u64().unwrap() > 0, "{c}");
+        let e = c["relative_rmse"].as_f64().unwrap();
+        let t = c["truth_relative_rmse"].as_f64().unwrap();
+        assert!((0.0..1.0).contains(&e) && (0.0..1.0).contains(&t), "{c}");
+        assert!(c["light"] != "f3" && c["light"] != "b1", "{c}");
+    }
+    for k in kinds {
+        let mean = training["by_kind"][k]["mean_relative_rmse"]
+            .as_f64()
+            .unwrap();
+        assert!(mean.is_finite(), "{training}");
+    }
     for pic in [
         "height_initial.png",
         "height_refined.png",
         "edge_points.png",
         "loss.svg",
+        "training.svg",
         "holdout_front0_f3.png",
     ] {
         assert!(
@@ -148,6 +175,11 @@ fn fit_a_small_basic_bundle_and_resume() {
     let again = io::read_material_path(&dir.path().join("fit.laminamat")).unwrap();
     assert_eq!(again.textures, m.textures);
     assert_eq!(again.height_mm, m.height_mm);
+    // Its training residuals come from observations gathered anew: the same ones.
+    assert_eq!(
+        again.fit["training"]["captures"],
+        fit["training"]["captures"]
+    );
     // The result validates.
     ok(&["validate", &d("fit.laminamat")]);
 }
@@ -178,6 +210,12 @@ fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     assert!(e.iter().all(|x| x.is_finite() && *x > 0.0), "{start}");
     let best = if e[1] < e[0] { 1 } else { 0 };
     assert_eq!(start["chosen"].as_u64(), Some(best), "{start}");
+    // The layered fit's training residuals (no truth given: none of the truth's).
+    let per = m.fit["training"]["captures"].as_array().unwrap();
+    assert!(per.len() > 30, "{}", m.fit["training"]);
+    assert!(per
+        .iter()
+        .all(|c| c["relative_rmse"].as_f64().is_some() && c.get("truth_relative_rmse").is_none()));
     // A rerun resumes the layered state and keeps the record of its start.
     let err = fit_stderr(&owned);
     assert!(err.contains("layered: resuming"), "{err}");

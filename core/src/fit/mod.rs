@@ -32,6 +32,7 @@ pub mod loss;
 pub mod obs;
 pub mod pipeline;
 pub mod refine;
+pub mod residuals;
 pub mod sensitivity;
 pub mod start;
 #[cfg(test)]

@@ -10,6 +10,7 @@
 //! error maps) go to `<MATERIAL>.report/`.
 
 use super::common::progress;
+use super::training;
 use anyhow::{bail, Context, Result};
 use indicatif::ProgressBar;
 use lamina_core::bundle::io::{self, native::write_file_atomic};
@@ -542,8 +543,10 @@ pub fn run(args: Args) -> Result<()> {
     };
 
     // Phase 3: albedo mapping and the layered model.
-    let mut material = match args.model {
-        FitModel::Basic => basic,
+    // The fitted material and the training observations it was fitted to (none when a
+    // resumed run skipped the phases that gather them).
+    let (mut material, train_obs) = match args.model {
+        FitModel::Basic => (basic, basic_obs),
         FitModel::Layered => {
             let t0 = Instant::now();
             let obs = match basic_obs {
@@ -646,7 +649,7 @@ pub fn run(args: Args) -> Result<()> {
             drop_records(&mut ck, &["layered"]);
             ck.phases.push(rec);
             save_ck(&ck)?;
-            m
+            (m, Some(obs))
         }
     };
 
@@ -723,6 +726,29 @@ pub fn run(args: Args) -> Result<()> {
         }
         json!({"holdout": per, "holdout_rmse_converged": floor, "fit_rmse_to_truth": to_truth})
     };
+    // How closely the fit reproduces its own training photos, per capture.
+    let train_obs = match train_obs {
+        Some(o) => o,
+        None => gather(
+            &bundle,
+            &height_mm,
+            &mask,
+            &pipeline::training_captures(&bundle),
+            &popts.gather,
+            &monitor,
+        )
+        .map_err(fit_err)?,
+    };
+    let training = training::report(
+        &bundle,
+        &material,
+        truth.as_ref(),
+        &train_obs,
+        args.seed,
+        &monitor,
+        &report.join("training.svg"),
+    )?;
+    monitor.clear();
     let last_losses = ck
         .phases
         .last()
@@ -756,6 +782,7 @@ pub fn run(args: Args) -> Result<()> {
     if !truth_holdout.is_null() {
         record["truth_holdout"] = truth_holdout;
     }
+    record["training"] = training;
     material.fit = record;
     plot_losses(&ck.phases, &report.join("loss.svg"))?;
     io::write_material_path(&material, &args.out)

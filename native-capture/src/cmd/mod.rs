@@ -12,4 +12,5 @@ pub mod process;
 pub mod render;
 pub mod sensitivity;
 pub mod simulate;
+pub mod training;
 pub mod validate;

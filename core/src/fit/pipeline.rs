@@ -27,14 +27,17 @@ pub fn training_captures(bundle: &Bundle) -> Vec<usize> {
 }
 
 /// Of `captures`, those whose camera and light are on the same side of the sheet:
-/// reflection. Captures naming an unknown camera or light are left out.
+/// reflection. Captures naming an unknown camera or light, and indices past the
+/// manifest's captures, are left out.
 pub fn reflection_captures(bundle: &Bundle, captures: &[usize]) -> Vec<usize> {
     let m = &bundle.manifest;
     captures
         .iter()
         .copied()
         .filter(|&k| {
-            let c = &m.captures[k];
+            let Some(c) = m.captures.get(k) else {
+                return false;
+            };
             match (m.camera(&c.camera), m.light(&c.light)) {
                 (Some(cam), Some(light)) => cam.side == light.side,
                 _ => false,
@@ -806,6 +809,7 @@ mod tests {
         };
         assert_eq!(reflection_captures(&bundle, &[0, 1, 2, 3, 4]), [0, 2]);
         assert_eq!(reflection_captures(&bundle, &[1, 3]), Vec::<usize>::new());
+        assert_eq!(reflection_captures(&bundle, &[2, 6, 99]), [2]);
     }
 
     /// Renders `a`, `b` = a biased image (the converged render is 10 % above the photo)

@@ -48,9 +48,12 @@ pub fn report(
     let err = |e: FitError| anyhow::anyhow!("training residuals: {e}");
     let fit = capture_residuals(material, obs, captures.len(), &opts, monitor).map_err(err)?;
     // The truth's textures on the fitted shape: the same observations, so the same photos
-    // and the same shape errors; what is left between the two is the material's.
+    // and the same shape errors; what is left between the two is the material's. Only a
+    // truth whose texels are the fit's (same model, size and object plane) can be read so.
     let same_grid = |t: &Material| {
-        t.model == material.model && (t.width, t.height) == (material.width, material.height)
+        t.model == material.model
+            && (t.width, t.height) == (material.width, material.height)
+            && t.object_plane == material.object_plane
     };
     let truth_res = match truth.filter(|t| same_grid(t)) {
         Some(t) => Some(capture_residuals(t, obs, captures.len(), &opts, monitor).map_err(err)?),
@@ -191,27 +194,26 @@ fn plot(
             .y_label_area_size(50)
             .build_cartesian_2d(0.0..n as f64, 0.0..top)
             .map_err(|e| plot_err(&e))?;
-        let labels: Vec<String> = order.iter().map(|r| name(r.capture)).collect();
+        // The capture names go under their bars by hand: the mesh's x labels fall on
+        // the axis's own round tick values, not on the bars' centres.
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_labels(n)
-            .x_label_formatter(&|x| {
-                let i = x.floor() as usize;
-                if (x - x.floor() - 0.5).abs() < 1e-6 {
-                    labels.get(i).cloned().unwrap_or_default()
-                } else {
-                    String::new()
-                }
-            })
-            .x_label_style(
-                ("sans-serif", 10)
-                    .into_font()
-                    .transform(FontTransform::Rotate90),
-            )
+            .x_label_formatter(&|_| String::new())
             .y_desc("relative RMSE (%)")
             .draw()
             .map_err(|e| plot_err(&e))?;
+        let label_style = TextStyle::from(
+            ("sans-serif", 10)
+                .into_font()
+                .transform(FontTransform::Rotate90),
+        )
+        .color(&BLACK);
+        for (i, r) in order.iter().enumerate() {
+            let (x_px, y_px) = chart.backend_coord(&(i as f64 + 0.5, 0.0));
+            root.draw_text(&name(r.capture), &label_style, (x_px + 5, y_px + 6))
+                .map_err(|e| plot_err(&e))?;
+        }
         chart
             .draw_series(order.iter().enumerate().map(|(i, r)| {
                 let x = i as f64;
@@ -239,4 +241,54 @@ fn plot(
     }
     write_file_atomic(path, svg.as_bytes())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn residual(capture: usize, kind: CaptureKind, e: f64) -> CaptureResidual {
+        CaptureResidual {
+            capture,
+            observations: 10,
+            kind: Some(kind),
+            relative_rmse: Some(e),
+            relative_square: Some(e * e),
+        }
+    }
+
+    /// Every capture with a residual gets a bar and its name under it; one without
+    /// observations (or all-black photos) gets neither.
+    #[test]
+    fn the_plot_names_every_capture_it_draws() {
+        let fit = vec![
+            residual(0, CaptureKind::FrontReflection, 0.04),
+            residual(1, CaptureKind::TransmissionFromBack, 0.15),
+            CaptureResidual {
+                relative_rmse: None,
+                relative_square: None,
+                ..residual(2, CaptureKind::BackReflection, 0.0)
+            },
+            residual(3, CaptureKind::TransmissionFromFront, 0.12),
+        ];
+        let truth: Vec<CaptureResidual> = fit
+            .iter()
+            .map(|r| CaptureResidual {
+                relative_rmse: r.relative_rmse.map(|e| e / 2.0),
+                ..*r
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("training.svg");
+        let name = |i: usize| format!("cam{i}_light{i}");
+        plot(&fit, Some(&truth), &name, &path).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        for i in [0, 1, 3] {
+            assert!(svg.contains(&name(i)), "no label for capture {i}");
+        }
+        assert!(
+            !svg.contains(&name(2)),
+            "a capture without a residual is labelled"
+        );
+    }
 }

@@ -65,7 +65,8 @@ pub enum CaptureKind {
 }
 
 impl CaptureKind {
-    const ALL: [Self; 4] = [
+    /// Every kind, in report order (`kind as usize` indexes it).
+    pub const ALL: [Self; 4] = [
         Self::FrontReflection,
         Self::BackReflection,
         Self::TransmissionFromFront,
@@ -113,9 +114,17 @@ pub struct CaptureResidual {
 struct Sums {
     residual: f64,
     photo: f64,
-    n: usize,
-    /// Observations per [`CaptureKind`].
+    /// Observations per [`CaptureKind`] (their sum is the capture's observations).
     kinds: [usize; 4],
+}
+
+/// One observation's share of its capture's [`Sums`].
+#[derive(Clone, Copy, Debug)]
+struct Term {
+    capture: u32,
+    kind: CaptureKind,
+    residual: f64,
+    photo: f64,
 }
 
 /// What a texel's observations are predicted with.
@@ -178,7 +187,7 @@ pub fn capture_residuals(
         max_bounces: opts.max_bounces,
     };
     let mut total = vec![Sums::default(); captures];
-    let mut per_texel: Vec<Vec<(u32, Sums)>> = Vec::new();
+    let mut per_texel: Vec<Vec<Term>> = Vec::new();
     let mut start = 0;
     while start < obs.len() {
         let end = (start + BATCH).min(obs.len());
@@ -200,27 +209,25 @@ pub fn capture_residuals(
                         (a, b)
                     }
                 };
-                let mut s = Sums {
-                    n: 1,
-                    ..Sums::default()
+                let mut term = Term {
+                    capture: o.capture,
+                    kind: CaptureKind::of(o),
+                    residual: 0.0,
+                    photo: 0.0,
                 };
-                s.kinds[CaptureKind::of(o) as usize] = 1;
                 for c in 0..3 {
                     let y = f64::from(o.radiance[c]);
-                    s.residual += (a[c] - y) * (b[c] - y);
-                    s.photo += y * y;
+                    term.residual += (a[c] - y) * (b[c] - y);
+                    term.photo += y * y;
                 }
-                out.push((o.capture, s));
+                out.push(term);
             }
         });
-        for (capture, s) in per_texel.iter().flatten() {
-            let t = &mut total[*capture as usize];
-            t.residual += s.residual;
-            t.photo += s.photo;
-            t.n += s.n;
-            for (a, b) in t.kinds.iter_mut().zip(s.kinds) {
-                *a += b;
-            }
+        for term in per_texel.iter().flatten() {
+            let t = &mut total[term.capture as usize];
+            t.residual += term.residual;
+            t.photo += term.photo;
+            t.kinds[term.kind as usize] += 1;
         }
         monitor.progress("residuals", end as u64, obs.len() as u64, None);
         check_cancel(monitor)?;
@@ -231,11 +238,12 @@ pub fn capture_residuals(
         .enumerate()
         .map(|(capture, s)| {
             let square = (s.photo > 0.0 && s.residual.is_finite()).then(|| s.residual / s.photo);
+            let n = s.kinds.iter().sum();
             let most = (0..4).max_by_key(|&i| s.kinds[i]).unwrap_or(0);
             CaptureResidual {
                 capture,
-                observations: s.n,
-                kind: (s.n > 0).then_some(CaptureKind::ALL[most]),
+                observations: n,
+                kind: (n > 0).then_some(CaptureKind::ALL[most]),
                 relative_rmse: square.map(|q| q.max(0.0).sqrt()),
                 relative_square: square,
             }

@@ -542,6 +542,23 @@ pub fn run(args: Args) -> Result<()> {
         (m, Some(obs))
     };
 
+    // The training captures' observations on the final shape: the basic phase's, or
+    // gathered anew where a resumed run skipped that phase.
+    let training_obs = |obs: Option<Observations>| -> Result<Observations> {
+        match obs {
+            Some(o) => Ok(o),
+            None => gather(
+                &bundle,
+                &height_mm,
+                &mask,
+                &pipeline::training_captures(&bundle),
+                &popts.gather,
+                &monitor,
+            )
+            .map_err(fit_err),
+        }
+    };
+
     // Phase 3: albedo mapping and the layered model.
     // The fitted material and the training observations it was fitted to (none when a
     // resumed run skipped the phases that gather them).
@@ -549,18 +566,7 @@ pub fn run(args: Args) -> Result<()> {
         FitModel::Basic => (basic, basic_obs),
         FitModel::Layered => {
             let t0 = Instant::now();
-            let obs = match basic_obs {
-                Some(o) => o,
-                None => gather(
-                    &bundle,
-                    &height_mm,
-                    &mask,
-                    &pipeline::training_captures(&bundle),
-                    &popts.gather,
-                    &monitor,
-                )
-                .map_err(fit_err)?,
-            };
+            let obs = training_obs(basic_obs)?;
             let lopts = popts.layered;
             let state_path = ck_dir.join("layered_state.json");
             let resumed = std::fs::read(&state_path)
@@ -727,18 +733,7 @@ pub fn run(args: Args) -> Result<()> {
         json!({"holdout": per, "holdout_rmse_converged": floor, "fit_rmse_to_truth": to_truth})
     };
     // How closely the fit reproduces its own training photos, per capture.
-    let train_obs = match train_obs {
-        Some(o) => o,
-        None => gather(
-            &bundle,
-            &height_mm,
-            &mask,
-            &pipeline::training_captures(&bundle),
-            &popts.gather,
-            &monitor,
-        )
-        .map_err(fit_err)?,
-    };
+    let train_obs = training_obs(train_obs)?;
     let training = training::report(
         &bundle,
         &material,

@@ -21,14 +21,6 @@ use serde_json::json;
 use std::path::Path;
 use std::time::Instant;
 
-/// The four kinds in report order.
-const KINDS: [CaptureKind; 4] = [
-    CaptureKind::FrontReflection,
-    CaptureKind::BackReflection,
-    CaptureKind::TransmissionFromFront,
-    CaptureKind::TransmissionFromBack,
-];
-
 /// Computes, prints and draws the report; returns its JSON record.
 pub fn report(
     bundle: &Bundle,
@@ -84,7 +76,7 @@ pub fn report(
             ""
         }
     );
-    for kind in KINDS {
+    for kind in CaptureKind::ALL {
         let of_kind: Vec<&CaptureResidual> = fit.iter().filter(|r| r.kind == Some(kind)).collect();
         let Some(mean) = mean_rmse(&of_kind) else {
             continue;
@@ -231,7 +223,7 @@ fn plot(
                 }))
                 .map_err(|e| plot_err(&e))?;
         }
-        for (j, kind) in KINDS.iter().enumerate() {
+        for (j, kind) in CaptureKind::ALL.iter().enumerate() {
             let c = colour(Some(*kind));
             let style = TextStyle::from(("sans-serif", 12).into_font()).color(&c);
             root.draw_text(kind.label(), &style, (70, 30 + 14 * j as i32))

@@ -34,6 +34,16 @@ impl Adam {
         }
     }
 
+    /// The number of parameters.
+    pub fn len(&self) -> usize {
+        self.m.len()
+    }
+
+    /// Whether there are no parameters.
+    pub fn is_empty(&self) -> bool {
+        self.m.is_empty()
+    }
+
     /// One step: `x ← x − lr · m̂ / (√v̂ + ε)`. Non-finite gradient entries are skipped.
     pub fn step(&mut self, x: &mut [f64], grad: &[f64]) {
         self.t += 1;

@@ -130,6 +130,9 @@ fn study_options(loss: LossKind) -> LayeredFitOptions {
         // (the pipeline's default was 2 then): the small problem sees every
         // observation each step, so its gradient is far less noisy than the full fit's.
         samples: 2,
+        // Nor had the pipeline the textures' coarse level then (a 32-texel grid holds few
+        // of its blocks anyway).
+        coarse_block: 0,
         loss,
         ..Default::default()
     }

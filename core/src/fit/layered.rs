@@ -86,6 +86,28 @@
 //! data. On that bundle it brings the thicknesses to 9.4 / 11.3 % (true shape and globals)
 //! and 14.7 / 14.9 % in the whole pipeline (18.0 / 18.2 % without), the loss unchanged.
 
+//! ## A coarse level
+//! Each texel's 12 coordinates see only its own observations (8 per step, a few paths
+//! each), so its gradient is noisy, and Adam's normalised steps move every texel by about
+//! its rate whether the gradient is signal or noise: a rate that lets the textures travel
+//! from the start to the optimum within the steps also shakes them, and a smaller one
+//! does not get them there. Meanwhile the globals follow textures that have not caught
+//! up (`BENCHMARKS.md`, "the globals' valley"). Most of that travel is smooth — the
+//! albedo mapping's start is off by a few tens of per cent over whole regions — so the
+//! textures get a second, coarse level: per block of `coarse_block × coarse_block`
+//! texels of the grid, 12 offsets, with their own Adam (`lr_coarse`) on the *sum* of the
+//! block's texels' gradients, each step added to every texel of the block. The texture
+//! is then `θ = θ_texel + θ_block` (a two-level parametrisation; its stationary points
+//! are the per-texel fit's, since a block's gradient is the sum of its texels'), and the
+//! block's gradient, summed over a few hundred texels' observations, carries the
+//! common travel with far less noise than any texel's. On the 256-spp layered leaf
+//! (`BENCHMARKS.md`, "A coarse level for the textures"), 16-texel blocks at rate 0.05
+//! bring albedo_front from 13.6 to 7.8 % and the held-out error against the truth from
+//! 8.5 to 6.7 %, with the globals nearer the truth; the level costs one pass over the texels per step,
+//! nothing beside their paths. A tiled fit
+//! ([`tiles`]) sums the blocks' gradients over the tiles in the coordinator, which steps
+//! the blocks, so it takes the whole fit's steps.
+
 use super::adam::Adam;
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
 use super::loss::{median_radiance, total_variation_owned, LossKind};
@@ -138,6 +160,14 @@ pub struct LayeredFitOptions {
     /// The walk's path-length limit (the paper's 32).
     pub max_bounces: u32,
     pub seed: u64,
+    /// Side, in texels, of the square blocks of the textures' coarse level (0: none;
+    /// module doc, "A coarse level"). Absent from older settings: none.
+    #[serde(default)]
+    pub coarse_block: usize,
+    /// Adam learning rate of the coarse level's offsets (unconstrained coordinates; 0:
+    /// none), decaying as the others do.
+    #[serde(default)]
+    pub lr_coarse: f64,
 }
 
 impl Default for LayeredFitOptions {
@@ -159,6 +189,8 @@ impl Default for LayeredFitOptions {
             variance_ema: 0.2,
             max_bounces: 32,
             seed: 1,
+            coarse_block: 16,
+            lr_coarse: 0.05,
         }
     }
 }
@@ -174,6 +206,10 @@ impl LayeredFitOptions {
         let per_texel = 1.0 / texels.max(1) as f64;
         (self.tv_weight > 0.0 || self.split_tv_weight > 0.0)
             .then_some((self.tv_weight * per_texel, self.split_tv_weight * per_texel))
+    }
+    /// Whether the textures' coarse level is on.
+    fn coarse_on(&self) -> bool {
+        self.coarse_block > 0 && self.lr_coarse > 0.0
     }
     fn walk(&self) -> WalkConfig {
         WalkConfig {
@@ -198,6 +234,12 @@ impl LayeredFitOptions {
             return Err(FitError::Invalid(format!(
                 "layered fit: globals_fraction must be in (0, 1], got {}",
                 self.globals_fraction
+            )));
+        }
+        if !(self.lr_coarse.is_finite() && self.lr_coarse >= 0.0) {
+            return Err(FitError::Invalid(format!(
+                "layered fit: lr_coarse must be a finite rate of at least 0, got {}",
+                self.lr_coarse
             )));
         }
         if !(self.variance_ema > 0.0 && self.variance_ema <= 1.0) {
@@ -584,6 +626,9 @@ pub struct LayeredState {
     adam_albedo: Adam,
     adam_thickness: Adam,
     adam_globals: Adam,
+    /// Adam of the coarse level's block offsets (made at the first step that uses one).
+    #[serde(default)]
+    adam_coarse: Option<Adam>,
     /// Relative data loss before each step.
     pub losses: Vec<f64>,
     /// The loss's brightness scale (median observed radiance).
@@ -741,6 +786,7 @@ pub fn start_with(
         adam_albedo: Adam::new(6 * n, opts.lr_albedo),
         adam_thickness: Adam::new(6 * n, opts.lr_thickness),
         adam_globals: Adam::new(5, opts.lr_globals),
+        adam_coarse: None,
         losses: Vec::new(),
         scale: median_radiance(obs.obs.iter().flat_map(|o| o.radiance)),
         texels: n,
@@ -959,8 +1005,9 @@ fn lr_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
     opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0))
 }
 
-/// Adam on the textures with gradients `ga`, `gt` (unconstrained), the coordinates kept in
-/// their boxes, and the loss-weight table updated.
+/// Adam on the textures with gradients `ga`, `gt` (unconstrained), plus the coarse level's
+/// block offsets where given, the coordinates kept in their boxes, and the loss-weight
+/// table updated.
 fn texture_step(
     state: &mut LayeredState,
     obs: &Observations,
@@ -968,12 +1015,23 @@ fn texture_step(
     ga: &[f64],
     gt: &[f64],
     updates: Vec<Vec<(u32, ObsStat)>>,
+    coarse: Option<&[[f64; 12]]>,
 ) {
     let decay = lr_decay(opts, state.iteration);
     state.adam_albedo.learning_rate = opts.lr_albedo * decay;
     state.adam_thickness.learning_rate = opts.lr_thickness * decay;
     state.adam_albedo.step(&mut state.theta_albedo, ga);
     state.adam_thickness.step(&mut state.theta_thickness, gt);
+    if let Some(offsets) = coarse {
+        let (block_of, _) = coarse_blocks(obs, opts.coarse_block);
+        for (k, &b) in block_of.iter().enumerate() {
+            let Some(o) = offsets.get(b) else { continue };
+            for q in 0..6 {
+                state.theta_albedo[6 * k + q] += o[q];
+                state.theta_thickness[6 * k + q] += o[6 + q];
+            }
+        }
+    }
     for a in &mut state.theta_albedo {
         *a = a.clamp(ALBEDO_THETA.0, ALBEDO_THETA.1);
     }
@@ -987,6 +1045,73 @@ fn texture_step(
             state.stats[base + j as usize] = st;
         }
     }
+}
+
+/// The coarse level's block of each observed texel (row-major over the grid's
+/// `side × side` blocks), and the number of blocks.
+fn coarse_blocks(obs: &Observations, side: usize) -> (Vec<usize>, usize) {
+    let side = side.max(1);
+    let across = obs.width.div_ceil(side);
+    let down = obs.height.div_ceil(side);
+    let blocks = obs
+        .texels
+        .iter()
+        .map(|&t| {
+            let (i, j) = (t as usize % obs.width, t as usize / obs.width);
+            (j / side) * across + i / side
+        })
+        .collect();
+    (blocks, across * down)
+}
+
+/// Per block of the coarse level, the sum of its texels' 12 unconstrained gradients
+/// (albedo logits front RGB, back RGB, then log thicknesses); `None` when the level is off.
+fn coarse_sums(
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    ga: &[f64],
+    gt: &[f64],
+) -> Option<Vec<[f64; 12]>> {
+    if !opts.coarse_on() {
+        return None;
+    }
+    let (block_of, blocks) = coarse_blocks(obs, opts.coarse_block);
+    let mut g = vec![[0.0; 12]; blocks];
+    for (k, &b) in block_of.iter().enumerate() {
+        for q in 0..6 {
+            g[b][q] += ga[6 * k + q];
+            g[b][6 + q] += gt[6 * k + q];
+        }
+    }
+    Some(g)
+}
+
+/// The coarse level's Adam step on the blocks' summed gradients `g`: each block's 12
+/// offsets, which every texel of the block adds to its own coordinates. `adam` is made at
+/// the first step (and anew if the blocks changed).
+fn coarse_offsets(
+    adam: &mut Option<Adam>,
+    g: &[[f64; 12]],
+    opts: &LayeredFitOptions,
+    it: usize,
+) -> Vec<[f64; 12]> {
+    let n = 12 * g.len();
+    let adam = match adam {
+        Some(a) if a.len() == n => a,
+        _ => adam.insert(Adam::new(n, opts.lr_coarse)),
+    };
+    adam.learning_rate = opts.lr_coarse * lr_decay(opts, it);
+    let flat: Vec<f64> = g.iter().flatten().copied().collect();
+    let mut offset = vec![0.0; n];
+    adam.step(&mut offset, &flat);
+    offset
+        .chunks_exact(12)
+        .map(|c| {
+            let mut o = [0.0; 12];
+            o.copy_from_slice(c);
+            o
+        })
+        .collect()
 }
 
 /// Adam on the globals (unconstrained), kept in their box.
@@ -1024,7 +1149,17 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
-    texture_step(state, obs, opts, &ev.g_albedo, &ev.g_thickness, ev.updates);
+    let coarse = coarse_sums(obs, opts, &ev.g_albedo, &ev.g_thickness)
+        .map(|g| coarse_offsets(&mut state.adam_coarse, &g, opts, it));
+    texture_step(
+        state,
+        obs,
+        opts,
+        &ev.g_albedo,
+        &ev.g_thickness,
+        ev.updates,
+        coarse.as_deref(),
+    );
     globals_step(
         &mut state.adam_globals,
         &mut state.theta_globals,
@@ -1562,6 +1697,77 @@ pub(crate) mod tests {
         }
         // Descending it lowers the middle texel's ratio (τ_f / τ_b = 2, the others ½).
         assert!(gt[6] > 0.0 && gt[9] < 0.0, "{gt:?}");
+    }
+
+    #[test]
+    fn the_coarse_level_moves_each_block_together_down_its_summed_gradient() {
+        // tiny()'s 3 × 2 grid in 2 × 2 blocks: texels 0, 1, 3 in block 0 (4 is not
+        // observed), 2 and 5 in block 1. The texels' own rates are 0, so only the coarse
+        // level moves them.
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            iterations: 4,
+            variance_samples: 16,
+            lr_albedo: 0.0,
+            lr_thickness: 0.0,
+            fit_globals: false,
+            coarse_block: 2,
+            lr_coarse: 0.05,
+            ..Default::default()
+        };
+        let (block_of, blocks) = coarse_blocks(&o, 2);
+        assert_eq!(blocks, 2);
+        assert_eq!(block_of, vec![0, 0, 1, 0, 1]);
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        let before = (state.theta_albedo.clone(), state.theta_thickness.clone());
+        let theta = (
+            state.theta_albedo.clone(),
+            state.theta_thickness.clone(),
+            state.theta_globals.clone(),
+        );
+        let ev = evaluate(&state, &o, &opts, (&theta.0, &theta.1, &theta.2), 0);
+        let sums = coarse_sums(&o, &opts, &ev.g_albedo, &ev.g_thickness).unwrap();
+        step(&mut state, &o, &opts, &Silent).unwrap();
+        let delta = |k: usize, q: usize| {
+            if q < 6 {
+                state.theta_albedo[6 * k + q] - before.0[6 * k + q]
+            } else {
+                state.theta_thickness[6 * k + q - 6] - before.1[6 * k + q - 6]
+            }
+        };
+        let mut full = 0;
+        for (k, &b) in block_of.iter().enumerate() {
+            for (q, &g) in sums[b].iter().enumerate() {
+                // Adam's first step is the rate times g / (|g| + ε): the gradient's sign,
+                // at the full rate where |g| ≫ ε.
+                let d = delta(k, q);
+                let first = block_of.iter().position(|&x| x == b).unwrap();
+                let apart = (d - delta(first, q)).abs();
+                assert!(
+                    apart < 1e-12,
+                    "texel {k} moved {apart} apart from its block"
+                );
+                assert!(
+                    d * g <= 0.0 && d.abs() <= 0.05 + 1e-12,
+                    "texel {k}, {q}: {d} for {g}"
+                );
+                if g.abs() > 1e-6 {
+                    assert!((d.abs() - 0.05).abs() < 1e-9, "texel {k}, {q}: {d} for {g}");
+                    full += 1;
+                }
+            }
+        }
+        assert!(full >= 30, "only {full} coordinates had a gradient");
+        // Off, the same step leaves the textures where they were.
+        let off = LayeredFitOptions {
+            coarse_block: 0,
+            ..opts
+        };
+        let mut still = start(&o, &init, &off, &Silent).unwrap();
+        step(&mut still, &o, &off, &Silent).unwrap();
+        assert_eq!(still.theta_albedo, before.0);
+        assert_eq!(still.theta_thickness, before.1);
+        assert!(coarse_sums(&o, &off, &ev.g_albedo, &ev.g_thickness).is_none());
     }
 
     #[test]

@@ -31,9 +31,10 @@
 //!    tile ([`TileFit::apply`]): steps its textures, → its border for the next halo.
 
 use super::{
-    check_sizes, globals_gradient, globals_of, globals_step, layered_params, measure_stats,
-    predict_obs, start_with, texel_terms, texels_of, texture_gradients, texture_step,
-    theta_of_globals, tv_terms, LayeredFit, LayeredFitOptions, LayeredState, TexelGrad,
+    check_sizes, coarse_blocks, coarse_offsets, coarse_sums, globals_gradient, globals_of,
+    globals_step, layered_params, measure_stats, predict_obs, start_with, texel_terms, texels_of,
+    texture_gradients, texture_step, theta_of_globals, tv_terms, LayeredFit, LayeredFitOptions,
+    LayeredState, TexelGrad,
 };
 use crate::bundle::Bundle;
 use crate::fit::adam::Adam;
@@ -80,6 +81,24 @@ pub struct TilePartial {
     pub glob: [f64; 5],
     /// The TV terms the tile owns.
     pub tv: f64,
+    /// The coarse level ([`LayeredFitOptions::coarse_block`]): its number of blocks over
+    /// the whole grid (0: off), and per block the tile's texels touch, its texels' summed
+    /// unconstrained gradients, the data's part not yet divided by `D`.
+    #[serde(default)]
+    pub coarse_blocks: usize,
+    #[serde(default)]
+    pub coarse: Vec<CoarsePartial>,
+}
+
+/// A tile's sums for one block of the coarse level (12 unconstrained coordinates each:
+/// albedo logits front RGB, back RGB, then log thicknesses).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CoarsePartial {
+    pub block: u32,
+    /// The data term's gradient summed over the block's texels in the tile, times `D`.
+    pub data: [f64; 12],
+    /// The TV terms' gradient, likewise.
+    pub tv: [f64; 12],
 }
 
 /// What the coordinator sends back once it has every partial.
@@ -90,6 +109,10 @@ pub struct TileApply {
     pub norm: f64,
     /// The step's relative data loss `N / D` (recorded by the tiles too).
     pub loss: f64,
+    /// The coarse level's offsets `(block, 12 offsets)` of every block any tile touches
+    /// (empty: the level is off), added to each texel of the block after its own step.
+    #[serde(default)]
+    pub coarse: Vec<(u32, [f64; 12])>,
 }
 
 /// The gradient of a step between [`TileFit::partial`] and [`TileFit::apply`].
@@ -229,6 +252,26 @@ impl TileFit {
                 &mut gt,
             );
         }
+        if opts.coarse_on() {
+            let (data_a, data_t) = texture_gradients(&out, &tex, 1.0);
+            let (block_of, blocks) = coarse_blocks(obs, opts.coarse_block);
+            let data = coarse_sums(obs, opts, &data_a, &data_t).unwrap_or_default();
+            let tv = coarse_sums(obs, opts, &ga, &gt).unwrap_or_default();
+            let mut touched = block_of;
+            touched.sort_unstable();
+            touched.dedup();
+            p.coarse_blocks = blocks;
+            p.coarse = touched
+                .into_iter()
+                .filter_map(|b| {
+                    Some(CoarsePartial {
+                        block: b as u32,
+                        data: *data.get(b)?,
+                        tv: *tv.get(b)?,
+                    })
+                })
+                .collect();
+        }
         self.pending = Some(Pending {
             iteration: st.iteration,
             out,
@@ -266,7 +309,25 @@ impl TileFit {
             *x += y;
         }
         let updates = p.out.into_iter().map(|t| t.updates).collect();
-        texture_step(&mut self.state, obs, opts, &ga, &gt, updates);
+        let coarse = opts.coarse_on().then(|| {
+            let (_, blocks) = coarse_blocks(obs, opts.coarse_block);
+            let mut offsets = vec![[0.0; 12]; blocks];
+            for (b, o) in &a.coarse {
+                if let Some(x) = offsets.get_mut(*b as usize) {
+                    *x = *o;
+                }
+            }
+            offsets
+        });
+        texture_step(
+            &mut self.state,
+            obs,
+            opts,
+            &ga,
+            &gt,
+            updates,
+            coarse.as_deref(),
+        );
         self.state.iteration += 1;
         self.state.losses.push(a.loss);
         Ok(self.border(obs))
@@ -322,6 +383,9 @@ pub struct TileCoordinator {
     pub objective: Vec<f64>,
     pub scale: f64,
     pub total_texels: usize,
+    /// Adam of the coarse level's block offsets (made at the first step that uses one).
+    #[serde(default)]
+    adam_coarse: Option<Adam>,
 }
 
 impl TileCoordinator {
@@ -340,6 +404,7 @@ impl TileCoordinator {
             objective: Vec::new(),
             scale: median_radiance(radiances),
             total_texels,
+            adam_coarse: None,
         }
     }
 
@@ -382,6 +447,7 @@ impl TileCoordinator {
         let g = self.globals();
         let gg = globals_gradient(glob, &g, norm, opts);
         let it = self.iteration;
+        let coarse = self.coarse_step(partials, norm, opts, it)?;
         globals_step(
             &mut self.adam_globals,
             &mut self.theta_globals,
@@ -396,7 +462,49 @@ impl TileCoordinator {
             iteration: it,
             norm,
             loss,
+            coarse,
         })
+    }
+
+    /// The coarse level's step from the tiles' block sums (`[]` when it is off): the
+    /// whole fit's `coarse_sums` are the tiles' data sums over `D` plus their TV sums.
+    fn coarse_step(
+        &mut self,
+        partials: &[TilePartial],
+        norm: f64,
+        opts: &LayeredFitOptions,
+        it: usize,
+    ) -> Result<Vec<(u32, [f64; 12])>, FitError> {
+        if !opts.coarse_on() {
+            return Ok(Vec::new());
+        }
+        let blocks = partials.first().map_or(0, |p| p.coarse_blocks);
+        if partials.iter().any(|p| p.coarse_blocks != blocks)
+            || partials
+                .iter()
+                .flat_map(|p| &p.coarse)
+                .any(|c| c.block as usize >= blocks)
+        {
+            return Err(FitError::Invalid(
+                "the tiles' coarse levels do not agree (their grids or block sizes differ)".into(),
+            ));
+        }
+        let mut g = vec![[0.0; 12]; blocks];
+        let mut touched = vec![false; blocks];
+        for c in partials.iter().flat_map(|p| &p.coarse) {
+            let b = c.block as usize;
+            touched[b] = true;
+            for ((x, d), t) in g[b].iter_mut().zip(&c.data).zip(&c.tv) {
+                *x += d / norm + t;
+            }
+        }
+        let offsets = coarse_offsets(&mut self.adam_coarse, &g, opts, it);
+        Ok(offsets
+            .into_iter()
+            .enumerate()
+            .filter(|(b, _)| touched[*b])
+            .map(|(b, o)| (b as u32, o))
+            .collect())
     }
 }
 
@@ -851,6 +959,9 @@ mod tests {
             split_tv_weight: 0.5,
             globals_fraction: 0.5,
             variance_samples: 4,
+            // 4 × 4 blocks, which the three bands cut across.
+            coarse_block: 4,
+            lr_coarse: 0.05,
             ..Default::default()
         };
         let steps = 3;

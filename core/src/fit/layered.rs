@@ -639,6 +639,10 @@ pub struct LayeredState {
     /// Mean/variance table per observation; not checkpointed (re-measured on resume).
     #[serde(skip)]
     stats: Vec<ObsStat>,
+    /// The coarse level's blocks over the observations (made on first use; not
+    /// checkpointed).
+    #[serde(skip)]
+    coarse_grid: Option<CoarseGrid>,
     /// Whether each texel's random streams are keyed by its grid index `j · width + i`
     /// instead of its position in `Observations::texels`: a fit split into tiles
     /// ([`tiles`]) then draws the same numbers per texel as the whole.
@@ -792,6 +796,7 @@ pub fn start_with(
         texels: n,
         observations: obs.obs.len(),
         stats: Vec::new(),
+        coarse_grid: None,
         keyed_by_texel,
     };
     state.stats = measure_stats(&state, obs, opts, monitor)?;
@@ -1015,16 +1020,15 @@ fn texture_step(
     ga: &[f64],
     gt: &[f64],
     updates: Vec<Vec<(u32, ObsStat)>>,
-    coarse: Option<&[[f64; 12]]>,
+    coarse: Option<(&CoarseGrid, &[[f64; 12]])>,
 ) {
     let decay = lr_decay(opts, state.iteration);
     state.adam_albedo.learning_rate = opts.lr_albedo * decay;
     state.adam_thickness.learning_rate = opts.lr_thickness * decay;
     state.adam_albedo.step(&mut state.theta_albedo, ga);
     state.adam_thickness.step(&mut state.theta_thickness, gt);
-    if let Some(offsets) = coarse {
-        let (block_of, _) = coarse_blocks(obs, opts.coarse_block);
-        for (k, &b) in block_of.iter().enumerate() {
+    if let Some((grid, offsets)) = coarse {
+        for (k, &b) in grid.block_of.iter().enumerate() {
             let Some(o) = offsets.get(b) else { continue };
             for q in 0..6 {
                 state.theta_albedo[6 * k + q] += o[q];
@@ -1047,43 +1051,73 @@ fn texture_step(
     }
 }
 
-/// The coarse level's block of each observed texel (row-major over the grid's
-/// `side × side` blocks), and the number of blocks.
-fn coarse_blocks(obs: &Observations, side: usize) -> (Vec<usize>, usize) {
-    let side = side.max(1);
-    let across = obs.width.div_ceil(side);
-    let down = obs.height.div_ceil(side);
-    let blocks = obs
-        .texels
-        .iter()
-        .map(|&t| {
-            let (i, j) = (t as usize % obs.width, t as usize / obs.width);
-            (j / side) * across + i / side
-        })
-        .collect();
-    (blocks, across * down)
+/// The coarse level's blocks over one set of observations: the block of each observed
+/// texel (row-major over the grid's `side × side` blocks) and the number of blocks. Made
+/// once per [`LayeredState`] and its observations ([`CoarseGrid::of`]), not per step.
+#[derive(Clone, Debug, PartialEq)]
+struct CoarseGrid {
+    side: usize,
+    width: usize,
+    height: usize,
+    block_of: Vec<usize>,
+    blocks: usize,
 }
 
-/// Per block of the coarse level, the sum of its texels' 12 unconstrained gradients
-/// (albedo logits front RGB, back RGB, then log thicknesses); `None` when the level is off.
-fn coarse_sums(
-    obs: &Observations,
-    opts: &LayeredFitOptions,
-    ga: &[f64],
-    gt: &[f64],
-) -> Option<Vec<[f64; 12]>> {
-    if !opts.coarse_on() {
-        return None;
-    }
-    let (block_of, blocks) = coarse_blocks(obs, opts.coarse_block);
-    let mut g = vec![[0.0; 12]; blocks];
-    for (k, &b) in block_of.iter().enumerate() {
-        for q in 0..6 {
-            g[b][q] += ga[6 * k + q];
-            g[b][6 + q] += gt[6 * k + q];
+impl CoarseGrid {
+    fn new(obs: &Observations, side: usize) -> Self {
+        let side = side.max(1);
+        let across = obs.width.div_ceil(side);
+        let down = obs.height.div_ceil(side);
+        let block_of = obs
+            .texels
+            .iter()
+            .map(|&t| {
+                let (i, j) = (t as usize % obs.width, t as usize / obs.width);
+                (j / side) * across + i / side
+            })
+            .collect();
+        Self {
+            side,
+            width: obs.width,
+            height: obs.height,
+            block_of,
+            blocks: across * down,
         }
     }
-    Some(g)
+
+    /// The state's grid for `obs` when the level is on (made on first use, and anew if
+    /// the block size or the observations' grid changed); `None` when it is off.
+    fn of<'a>(
+        cache: &'a mut Option<CoarseGrid>,
+        obs: &Observations,
+        opts: &LayeredFitOptions,
+    ) -> Option<&'a CoarseGrid> {
+        if !opts.coarse_on() {
+            return None;
+        }
+        let fits = |g: &CoarseGrid| {
+            g.side == opts.coarse_block.max(1)
+                && (g.width, g.height) == (obs.width, obs.height)
+                && g.block_of.len() == obs.texels.len()
+        };
+        if !cache.as_ref().is_some_and(fits) {
+            *cache = Some(Self::new(obs, opts.coarse_block));
+        }
+        cache.as_ref()
+    }
+
+    /// Per block, the sum of its texels' 12 unconstrained gradients (albedo logits front
+    /// RGB, back RGB, then log thicknesses).
+    fn sums(&self, ga: &[f64], gt: &[f64]) -> Vec<[f64; 12]> {
+        let mut g = vec![[0.0; 12]; self.blocks];
+        for (k, &b) in self.block_of.iter().enumerate() {
+            for q in 0..6 {
+                g[b][q] += ga[6 * k + q];
+                g[b][6 + q] += gt[6 * k + q];
+            }
+        }
+        g
+    }
 }
 
 /// The coarse level's Adam step on the blocks' summed gradients `g`: each block's 12
@@ -1149,8 +1183,11 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
-    let coarse = coarse_sums(obs, opts, &ev.g_albedo, &ev.g_thickness)
-        .map(|g| coarse_offsets(&mut state.adam_coarse, &g, opts, it));
+    let mut cache = state.coarse_grid.take();
+    let coarse = CoarseGrid::of(&mut cache, obs, opts).map(|grid| {
+        let g = grid.sums(&ev.g_albedo, &ev.g_thickness);
+        (grid, coarse_offsets(&mut state.adam_coarse, &g, opts, it))
+    });
     texture_step(
         state,
         obs,
@@ -1158,8 +1195,9 @@ pub fn step(
         &ev.g_albedo,
         &ev.g_thickness,
         ev.updates,
-        coarse.as_deref(),
+        coarse.as_ref().map(|(grid, o)| (*grid, o.as_slice())),
     );
+    state.coarse_grid = cache;
     globals_step(
         &mut state.adam_globals,
         &mut state.theta_globals,
@@ -1715,9 +1753,10 @@ pub(crate) mod tests {
             lr_coarse: 0.05,
             ..Default::default()
         };
-        let (block_of, blocks) = coarse_blocks(&o, 2);
-        assert_eq!(blocks, 2);
-        assert_eq!(block_of, vec![0, 0, 1, 0, 1]);
+        let grid = CoarseGrid::new(&o, 2);
+        assert_eq!(grid.blocks, 2);
+        assert_eq!(grid.block_of, vec![0, 0, 1, 0, 1]);
+        let block_of = &grid.block_of;
         let mut state = start(&o, &init, &opts, &Silent).unwrap();
         let before = (state.theta_albedo.clone(), state.theta_thickness.clone());
         let theta = (
@@ -1726,7 +1765,7 @@ pub(crate) mod tests {
             state.theta_globals.clone(),
         );
         let ev = evaluate(&state, &o, &opts, (&theta.0, &theta.1, &theta.2), 0);
-        let sums = coarse_sums(&o, &opts, &ev.g_albedo, &ev.g_thickness).unwrap();
+        let sums = grid.sums(&ev.g_albedo, &ev.g_thickness);
         step(&mut state, &o, &opts, &Silent).unwrap();
         let delta = |k: usize, q: usize| {
             if q < 6 {
@@ -1758,6 +1797,15 @@ pub(crate) mod tests {
             }
         }
         assert!(full >= 30, "only {full} coordinates had a gradient");
+        // The step kept its grid for the next; another block size makes it anew.
+        assert_eq!(state.coarse_grid.as_ref(), Some(&grid));
+        let wider = LayeredFitOptions {
+            coarse_block: 3,
+            ..opts
+        };
+        let regrid = CoarseGrid::of(&mut state.coarse_grid, &o, &wider).unwrap();
+        assert_eq!((regrid.side, regrid.blocks), (3, 1));
+        assert_eq!(regrid.block_of, vec![0; 5]);
         // Off, the same step leaves the textures where they were.
         let off = LayeredFitOptions {
             coarse_block: 0,
@@ -1767,7 +1815,7 @@ pub(crate) mod tests {
         step(&mut still, &o, &off, &Silent).unwrap();
         assert_eq!(still.theta_albedo, before.0);
         assert_eq!(still.theta_thickness, before.1);
-        assert!(coarse_sums(&o, &off, &ev.g_albedo, &ev.g_thickness).is_none());
+        assert!(CoarseGrid::of(&mut None, &o, &off).is_none());
     }
 
     #[test]

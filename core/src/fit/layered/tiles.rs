@@ -31,9 +31,9 @@
 //!    tile ([`TileFit::apply`]): steps its textures, → its border for the next halo.
 
 use super::{
-    check_sizes, coarse_blocks, coarse_offsets, coarse_sums, globals_gradient, globals_of,
-    globals_step, layered_params, measure_stats, predict_obs, start_with, texel_terms, texels_of,
-    texture_gradients, texture_step, theta_of_globals, tv_terms, LayeredFit, LayeredFitOptions,
+    check_sizes, coarse_offsets, globals_gradient, globals_of, globals_step, layered_params,
+    measure_stats, predict_obs, start_with, texel_terms, texels_of, texture_gradients,
+    texture_step, theta_of_globals, tv_terms, CoarseGrid, LayeredFit, LayeredFitOptions,
     LayeredState, TexelGrad,
 };
 use crate::bundle::Bundle;
@@ -252,15 +252,14 @@ impl TileFit {
                 &mut gt,
             );
         }
-        if opts.coarse_on() {
+        if let Some(grid) = CoarseGrid::of(&mut st.coarse_grid, obs, opts) {
             let (data_a, data_t) = texture_gradients(&out, &tex, 1.0);
-            let (block_of, blocks) = coarse_blocks(obs, opts.coarse_block);
-            let data = coarse_sums(obs, opts, &data_a, &data_t).unwrap_or_default();
-            let tv = coarse_sums(obs, opts, &ga, &gt).unwrap_or_default();
-            let mut touched = block_of;
+            let data = grid.sums(&data_a, &data_t);
+            let tv = grid.sums(&ga, &gt);
+            let mut touched = grid.block_of.clone();
             touched.sort_unstable();
             touched.dedup();
-            p.coarse_blocks = blocks;
+            p.coarse_blocks = grid.blocks;
             p.coarse = touched
                 .into_iter()
                 .filter_map(|b| {
@@ -309,15 +308,15 @@ impl TileFit {
             *x += y;
         }
         let updates = p.out.into_iter().map(|t| t.updates).collect();
-        let coarse = opts.coarse_on().then(|| {
-            let (_, blocks) = coarse_blocks(obs, opts.coarse_block);
-            let mut offsets = vec![[0.0; 12]; blocks];
+        let mut cache = self.state.coarse_grid.take();
+        let coarse = CoarseGrid::of(&mut cache, obs, opts).map(|grid| {
+            let mut offsets = vec![[0.0; 12]; grid.blocks];
             for (b, o) in &a.coarse {
                 if let Some(x) = offsets.get_mut(*b as usize) {
                     *x = *o;
                 }
             }
-            offsets
+            (grid, offsets)
         });
         texture_step(
             &mut self.state,
@@ -326,8 +325,9 @@ impl TileFit {
             &ga,
             &gt,
             updates,
-            coarse.as_deref(),
+            coarse.as_ref().map(|(grid, o)| (*grid, o.as_slice())),
         );
+        self.state.coarse_grid = cache;
         self.state.iteration += 1;
         self.state.losses.push(a.loss);
         Ok(self.border(obs))

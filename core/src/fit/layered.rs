@@ -1011,8 +1011,9 @@ fn lr_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
 }
 
 /// Adam on the textures with gradients `ga`, `gt` (unconstrained), plus the coarse level's
-/// block offsets where given, the coordinates kept in their boxes, and the loss-weight
-/// table updated.
+/// block offsets where given (per block of the state's grid, which [`CoarseGrid::of`] made
+/// current this step), the coordinates kept in their boxes, and the loss-weight table
+/// updated.
 fn texture_step(
     state: &mut LayeredState,
     obs: &Observations,
@@ -1020,14 +1021,14 @@ fn texture_step(
     ga: &[f64],
     gt: &[f64],
     updates: Vec<Vec<(u32, ObsStat)>>,
-    coarse: Option<(&CoarseGrid, &[[f64; 12]])>,
+    coarse: Option<&[[f64; 12]]>,
 ) {
     let decay = lr_decay(opts, state.iteration);
     state.adam_albedo.learning_rate = opts.lr_albedo * decay;
     state.adam_thickness.learning_rate = opts.lr_thickness * decay;
     state.adam_albedo.step(&mut state.theta_albedo, ga);
     state.adam_thickness.step(&mut state.theta_thickness, gt);
-    if let Some((grid, offsets)) = coarse {
+    if let (Some(offsets), Some(grid)) = (coarse, &state.coarse_grid) {
         for (k, &b) in grid.block_of.iter().enumerate() {
             let Some(o) = offsets.get(b) else { continue };
             for q in 0..6 {
@@ -1183,10 +1184,9 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
-    let mut cache = state.coarse_grid.take();
-    let coarse = CoarseGrid::of(&mut cache, obs, opts).map(|grid| {
+    let coarse = CoarseGrid::of(&mut state.coarse_grid, obs, opts).map(|grid| {
         let g = grid.sums(&ev.g_albedo, &ev.g_thickness);
-        (grid, coarse_offsets(&mut state.adam_coarse, &g, opts, it))
+        coarse_offsets(&mut state.adam_coarse, &g, opts, it)
     });
     texture_step(
         state,
@@ -1195,9 +1195,8 @@ pub fn step(
         &ev.g_albedo,
         &ev.g_thickness,
         ev.updates,
-        coarse.as_ref().map(|(grid, o)| (*grid, o.as_slice())),
+        coarse.as_deref(),
     );
-    state.coarse_grid = cache;
     globals_step(
         &mut state.adam_globals,
         &mut state.theta_globals,

@@ -308,15 +308,14 @@ impl TileFit {
             *x += y;
         }
         let updates = p.out.into_iter().map(|t| t.updates).collect();
-        let mut cache = self.state.coarse_grid.take();
-        let coarse = CoarseGrid::of(&mut cache, obs, opts).map(|grid| {
+        let coarse = CoarseGrid::of(&mut self.state.coarse_grid, obs, opts).map(|grid| {
             let mut offsets = vec![[0.0; 12]; grid.blocks];
             for (b, o) in &a.coarse {
                 if let Some(x) = offsets.get_mut(*b as usize) {
                     *x = *o;
                 }
             }
-            (grid, offsets)
+            offsets
         });
         texture_step(
             &mut self.state,
@@ -325,9 +324,8 @@ impl TileFit {
             &ga,
             &gt,
             updates,
-            coarse.as_ref().map(|(grid, o)| (*grid, o.as_slice())),
+            coarse.as_deref(),
         );
-        self.state.coarse_grid = cache;
         self.state.iteration += 1;
         self.state.losses.push(a.loss);
         Ok(self.border(obs))

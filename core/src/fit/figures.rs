@@ -133,6 +133,8 @@ fn study_options(loss: LossKind) -> LayeredFitOptions {
         // Nor had the pipeline the textures' coarse level then (a 32-texel grid holds few
         // of its blocks anyway).
         coarse_block: 0,
+        // Their globals' rate decayed from the first step.
+        pooled_hold: 0.0,
         loss,
         ..Default::default()
     }

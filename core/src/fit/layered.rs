@@ -107,6 +107,17 @@
 //! nothing beside their paths. A tiled fit
 //! ([`tiles`]) sums the blocks' gradients over the tiles in the coordinator, which steps
 //! the blocks, so it takes the whole fit's steps.
+//!
+//! ## Pooled rates
+//! The learning rates decay geometrically so that Adam's normalised steps stop shaking
+//! the per-texel textures, whose gradients are noisy, by the end. The coarse offsets and
+//! the globals pool the gradients of hundreds to thousands of texels, so their signal
+//! outlasts the per-texel noise; what limits them is travel, the globals sliding along
+//! their valley (g_front up from the albedo mapping's isotropic start, the albedos
+//! following) with the coarse level carrying the textures along. So their rates are held
+//! at their starting values for the first `pooled_hold` of the iterations and only then
+//! decay, to the same `lr_final` at the last step, the per-texel textures decaying from
+//! the first step as before (`BENCHMARKS.md`, "Holding the pooled rates").
 
 use super::adam::Adam;
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
@@ -140,7 +151,8 @@ pub struct LayeredFitOptions {
     pub lr_albedo: f64,
     pub lr_thickness: f64,
     pub lr_globals: f64,
-    /// The learning rates decay geometrically to this fraction at the last iteration.
+    /// The learning rates decay geometrically to this fraction at the last iteration (the
+    /// pooled ones after their hold, `pooled_hold`).
     pub lr_final: f64,
     pub loss: LossKind,
     /// Weight of the total variation of the textures (0: none).
@@ -165,9 +177,15 @@ pub struct LayeredFitOptions {
     #[serde(default)]
     pub coarse_block: usize,
     /// Adam learning rate of the coarse level's offsets (unconstrained coordinates; 0:
-    /// none), decaying as the others do.
+    /// none), held and then decaying as the globals' does (`pooled_hold`).
     #[serde(default)]
     pub lr_coarse: f64,
+    /// Fraction of the iterations for which the pooled coordinates' rates — the coarse
+    /// level's and the globals' — stay at their starting values before decaying to
+    /// `lr_final` over the rest (module doc, "Pooled rates"; 0: decay from the first step,
+    /// as the per-texel textures' always do). Absent from older settings: 0.
+    #[serde(default)]
+    pub pooled_hold: f64,
 }
 
 impl Default for LayeredFitOptions {
@@ -191,6 +209,7 @@ impl Default for LayeredFitOptions {
             seed: 1,
             coarse_block: 16,
             lr_coarse: 0.05,
+            pooled_hold: 0.7,
         }
     }
 }
@@ -240,6 +259,12 @@ impl LayeredFitOptions {
             return Err(FitError::Invalid(format!(
                 "layered fit: lr_coarse must be a finite rate of at least 0, got {}",
                 self.lr_coarse
+            )));
+        }
+        if !(self.pooled_hold >= 0.0 && self.pooled_hold < 1.0) {
+            return Err(FitError::Invalid(format!(
+                "layered fit: pooled_hold must be a fraction of the iterations in [0, 1), got {}",
+                self.pooled_hold
             )));
         }
         if !(self.variance_ema > 0.0 && self.variance_ema <= 1.0) {
@@ -1003,11 +1028,25 @@ fn evaluate(
     }
 }
 
-/// The learning rates' decay factor at step `it`: geometric, to `lr_final` at the last
-/// iteration.
+/// The per-texel textures' learning-rate decay factor at step `it`: geometric, to
+/// `lr_final` at the last iteration.
 fn lr_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
+    decay_after(opts, it, 0.0)
+}
+
+/// The pooled coordinates' (the coarse level's and the globals') decay factor at step
+/// `it`: 1 for the first `pooled_hold` of the iterations, then geometric to `lr_final` at
+/// the last (module doc, "Pooled rates").
+fn pooled_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
+    decay_after(opts, it, opts.pooled_hold)
+}
+
+/// 1 until the fraction `hold` of the iterations, then geometric to `lr_final` at the last.
+fn decay_after(opts: &LayeredFitOptions, it: usize, hold: f64) -> f64 {
     let frac = it as f64 / (opts.iterations.max(2) - 1) as f64;
-    opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0))
+    let hold = hold.clamp(0.0, 0.99);
+    let past = ((frac - hold) / (1.0 - hold)).clamp(0.0, 1.0);
+    opts.lr_final.clamp(1e-6, 1.0).powf(past)
 }
 
 /// Adam on the textures with gradients `ga`, `gt` (unconstrained), plus the coarse level's
@@ -1135,7 +1174,7 @@ fn coarse_offsets(
         Some(a) if a.len() == n => a,
         _ => adam.insert(Adam::new(n, opts.lr_coarse)),
     };
-    adam.learning_rate = opts.lr_coarse * lr_decay(opts, it);
+    adam.learning_rate = opts.lr_coarse * pooled_decay(opts, it);
     let flat: Vec<f64> = g.iter().flatten().copied().collect();
     let mut offset = vec![0.0; n];
     adam.step(&mut offset, &flat);
@@ -1158,7 +1197,7 @@ fn globals_step(
     it: usize,
 ) {
     if opts.fit_globals {
-        adam.learning_rate = opts.lr_globals * lr_decay(opts, it);
+        adam.learning_rate = opts.lr_globals * pooled_decay(opts, it);
         adam.step(theta, gg);
         clamp_globals(theta);
     }
@@ -1815,6 +1854,55 @@ pub(crate) mod tests {
         assert_eq!(still.theta_albedo, before.0);
         assert_eq!(still.theta_thickness, before.1);
         assert!(CoarseGrid::of(&mut None, &o, &off).is_none());
+    }
+
+    #[test]
+    fn pooled_rates_hold_then_decay_to_the_same_end_as_the_textures() {
+        // 5 steps, the pooled rates held for the first half: factors 1, 1, 1, √0.1, 0.1
+        // against the textures' 0.1^(it/4).
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            iterations: 5,
+            variance_samples: 16,
+            lr_final: 0.1,
+            coarse_block: 2,
+            pooled_hold: 0.5,
+            ..Default::default()
+        };
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        let pooled = [1.0, 1.0, 1.0, 0.1f64.sqrt(), 0.1];
+        for (it, &p) in pooled.iter().enumerate() {
+            step(&mut state, &o, &opts, &Silent).unwrap();
+            let texture = 0.1f64.powf(it as f64 / 4.0);
+            let near = |a: f64, b: f64| (a - b).abs() < 1e-12 * b.max(1e-12);
+            assert!(near(
+                state.adam_albedo.learning_rate,
+                opts.lr_albedo * texture
+            ));
+            assert!(near(
+                state.adam_thickness.learning_rate,
+                opts.lr_thickness * texture
+            ));
+            assert!(
+                near(state.adam_globals.learning_rate, opts.lr_globals * p),
+                "{it}"
+            );
+            let coarse = state.adam_coarse.as_ref().map(|a| a.learning_rate);
+            assert!(near(coarse.unwrap_or(f64::NAN), opts.lr_coarse * p), "{it}");
+        }
+        // Without a hold the pooled rates decay as the textures' do.
+        let plain = LayeredFitOptions {
+            pooled_hold: 0.0,
+            ..opts
+        };
+        assert!((0..5).all(|it| pooled_decay(&plain, it) == lr_decay(&plain, it)));
+        for bad in [1.0, -0.1, f64::NAN] {
+            let o = LayeredFitOptions {
+                pooled_hold: bad,
+                ..opts
+            };
+            assert!(o.check().is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -183,7 +183,8 @@ pub struct LayeredFitOptions {
     /// Fraction of the iterations for which the pooled coordinates' rates — the coarse
     /// level's and the globals' — stay at their starting values before decaying to
     /// `lr_final` over the rest (module doc, "Pooled rates"; 0: decay from the first step,
-    /// as the per-texel textures' always do). Absent from older settings: 0.
+    /// as the per-texel textures' always do; at most 0.99 takes effect, so the decay
+    /// always has a step). Absent from older settings: 0.
     #[serde(default)]
     pub pooled_hold: f64,
 }

@@ -858,16 +858,22 @@ fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
         for (area, (name, l)) in areas.iter().zip(&curves) {
             let lo = l.iter().cloned().fold(f64::INFINITY, f64::min);
             let hi = l.iter().cloned().fold(0.0, f64::max);
+            let (lo, hi) = (lo * 0.9, hi * 1.1);
+            let ticks = super::axis::LogTicks::new(lo, hi);
             let mut chart = ChartBuilder::on(area)
                 .caption(format!("{name}: relative loss"), ("sans-serif", 18))
                 .margin(10)
                 .x_label_area_size(30)
                 .y_label_area_size(60)
-                .build_cartesian_2d(0..l.len().max(2), (lo * 0.9..hi * 1.1).log_scale())
+                .build_cartesian_2d(
+                    0..l.len().max(2),
+                    (lo..hi).log_scale().with_key_points(ticks.values.clone()),
+                )
                 .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
             chart
                 .configure_mesh()
                 .x_desc("iteration")
+                .y_label_formatter(&|v| ticks.label(*v))
                 .draw()
                 .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
             chart
@@ -881,4 +887,27 @@ fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
     }
     write_file_atomic(path, svg.as_bytes())?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A phase whose loss moves by a few per cent still gets a readable axis: plotters'
+    /// own log ticks give such a range no label at all.
+    #[test]
+    fn a_flat_loss_curve_gets_labelled_ticks() {
+        let losses: Vec<f64> = (0..40).map(|i| 0.258 - 0.0001 * i as f64).collect();
+        let phases = vec![json!({"phase": "basic", "losses": losses})];
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("loss.svg");
+        plot_losses(&phases, &path).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        for label in ["0.24", "0.26", "0.28"] {
+            assert!(
+                svg.contains(&format!("\n{label}\n")),
+                "no tick label {label}"
+            );
+        }
+    }
 }

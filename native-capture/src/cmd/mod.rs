@@ -1,5 +1,6 @@
-//! One module per sub-command.
+//! One module per sub-command, and the helpers they share (`common`, `axis`).
 
+pub mod axis;
 pub mod bench;
 pub mod bsdf;
 pub mod calibrate;

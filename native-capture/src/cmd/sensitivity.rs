@@ -170,6 +170,7 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
             let imb = s.imbalance();
             let mean_imb = imb.iter().sum::<f64>() / imb.len().max(1) as f64;
             let n = s.captures.len().max(2);
+            let ticks = super::axis::LogTicks::new(lo * 0.8, hi * 1.25);
             let mut chart = ChartBuilder::on(area)
                 .caption(
                     format!(
@@ -181,11 +182,17 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
                 .margin(10)
                 .x_label_area_size(40)
                 .y_label_area_size(70)
-                .build_cartesian_2d(0..n, (lo * 0.8..hi * 1.25).log_scale())
+                .build_cartesian_2d(
+                    0..n,
+                    (lo * 0.8..hi * 1.25)
+                        .log_scale()
+                        .with_key_points(ticks.values.clone()),
+                )
                 .map_err(|e| err(&e))?;
             chart
                 .configure_mesh()
                 .x_desc("capture")
+                .y_label_formatter(&|v| ticks.label(*v))
                 .x_labels(n.min(24))
                 .x_label_formatter(&|i| labels.get(*i).cloned().unwrap_or_default())
                 .draw()

@@ -171,30 +171,39 @@ fn plot(
     let plot_err = |e: &dyn std::fmt::Display| anyhow::anyhow!("training plot: {e}");
     let mut svg = String::new();
     {
-        let root = SVGBackend::with_string(&mut svg, ((60 + 22 * n as u32).max(500), 420))
-            .into_drawing_area();
+        // The chart, and beside it a column for the legend, so that it never covers a bar.
+        let legend_px = 230;
+        let chart_px = (60 + 22 * n as u32).max(500);
+        let root =
+            SVGBackend::with_string(&mut svg, (chart_px + legend_px, 420)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(&e))?;
-        let caption = if truth.is_some() {
-            "training residual per capture (bars: the fit; grey: the truth)"
-        } else {
-            "training residual per capture"
-        };
-        let mut chart = ChartBuilder::on(&root)
-            .caption(caption, ("sans-serif", 16))
+        let (chart_area, legend_area) = root.split_horizontally(chart_px);
+        let mut chart = ChartBuilder::on(&chart_area)
+            .caption("training residual per capture", ("sans-serif", 16))
             .margin(10)
             .x_label_area_size(110)
             .y_label_area_size(50)
             .build_cartesian_2d(0.0..n as f64, 0.0..top)
             .map_err(|e| plot_err(&e))?;
-        // The capture names go under their bars by hand: the mesh's x labels fall on
-        // the axis's own round tick values, not on the bars' centres.
+        // The x axis's ticks and labels by hand: the mesh's would fall on round values of
+        // the axis, not between and under the bars. A tick between each two captures, the
+        // names rotated under their bars.
         chart
             .configure_mesh()
             .disable_x_mesh()
-            .x_label_formatter(&|_| String::new())
+            .x_labels(0)
             .y_desc("relative RMSE (%)")
             .draw()
             .map_err(|e| plot_err(&e))?;
+        for i in 0..=n {
+            let (x_px, y_px) = chart.backend_coord(&(i as f64, 0.0));
+            chart_area
+                .draw(&PathElement::new(
+                    vec![(x_px, y_px), (x_px, y_px + 5)],
+                    BLACK,
+                ))
+                .map_err(|e| plot_err(&e))?;
+        }
         let label_style = TextStyle::from(
             ("sans-serif", 10)
                 .into_font()
@@ -203,7 +212,8 @@ fn plot(
         .color(&BLACK);
         for (i, r) in order.iter().enumerate() {
             let (x_px, y_px) = chart.backend_coord(&(i as f64 + 0.5, 0.0));
-            root.draw_text(&name(r.capture), &label_style, (x_px + 5, y_px + 6))
+            chart_area
+                .draw_text(&name(r.capture), &label_style, (x_px + 5, y_px + 6))
                 .map_err(|e| plot_err(&e))?;
         }
         chart
@@ -212,21 +222,34 @@ fn plot(
                 Rectangle::new([(x + 0.1, 0.0), (x + 0.6, pct(r))], colour(r.kind).filled())
             }))
             .map_err(|e| plot_err(&e))?;
+        let truth_colour = RGBColor(150, 150, 150);
         if let Some(t) = truth {
             chart
                 .draw_series(order.iter().enumerate().map(|(i, r)| {
                     let x = i as f64;
                     Rectangle::new(
                         [(x + 0.6, 0.0), (x + 0.9, pct(&t[r.capture]))],
-                        RGBColor(150, 150, 150).filled(),
+                        truth_colour.filled(),
                     )
                 }))
                 .map_err(|e| plot_err(&e))?;
         }
-        for (j, kind) in CaptureKind::ALL.iter().enumerate() {
-            let c = colour(Some(*kind));
-            let style = TextStyle::from(("sans-serif", 12).into_font()).color(&c);
-            root.draw_text(kind.label(), &style, (70, 30 + 14 * j as i32))
+        // The legend: a swatch and a line of text per kind of capture, then the truth's.
+        let mut entries: Vec<(RGBColor, &str)> = CaptureKind::ALL
+            .iter()
+            .map(|k| (colour(Some(*k)), k.label()))
+            .collect();
+        if truth.is_some() {
+            entries.push((truth_colour, "the truth, same observations"));
+        }
+        let text = TextStyle::from(("sans-serif", 12).into_font()).color(&BLACK);
+        for (j, (c, label)) in entries.iter().enumerate() {
+            let y = 40 + 20 * j as i32;
+            legend_area
+                .draw(&Rectangle::new([(10, y), (22, y + 12)], c.filled()))
+                .map_err(|e| plot_err(&e))?;
+            legend_area
+                .draw_text(label, &text, (30, y))
                 .map_err(|e| plot_err(&e))?;
         }
         root.present().map_err(|e| plot_err(&e))?;
@@ -282,5 +305,13 @@ mod tests {
             !svg.contains(&name(2)),
             "a capture without a residual is labelled"
         );
+        // The legend, beside the chart, names every kind of capture and the truth's bars.
+        for label in CaptureKind::ALL
+            .iter()
+            .map(|k| k.label())
+            .chain(["the truth, same observations"])
+        {
+            assert!(svg.contains(label), "no legend entry {label}");
+        }
     }
 }

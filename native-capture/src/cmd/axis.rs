@@ -8,6 +8,8 @@
 //! `1 … 9` (times the powers of ten) that puts at least three ticks inside it, and on a
 //! range narrower than that, evenly spaced round values.
 
+use plotters::coord::combinators::{BindKeyPoints, IntoLogRange, LogCoord, WithKeyPoints};
+
 /// The fewest ticks an axis should carry to be read.
 const MIN_TICKS: usize = 3;
 
@@ -43,32 +45,37 @@ fn decimal(m: f64, e: i32) -> f64 {
 /// Round, evenly spaced values inside `[lo, hi]`: a step of 1, 2 or 5 times a power of
 /// ten, the largest that gives at least `MIN_TICKS` of them.
 fn linear_ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let span = hi - lo;
-    let mut exponent = span.log10().floor() as i32;
-    // From the span's own order down: at most a few rounds before three fit.
-    for _ in 0..4 {
-        for m in [5.0, 2.0, 1.0] {
-            // The multiples `k · step` inside the range, each written exactly.
-            let step = decimal(m, exponent);
-            let start = (lo / step - 1e-9).ceil() as i64;
-            let end = (hi / step + 1e-9).floor() as i64;
-            let ticks: Vec<f64> = (start..=end)
-                .map(|k| decimal(k as f64 * m, exponent))
-                .filter(|v| (lo..=hi).contains(v))
-                .collect();
-            if ticks.len() >= MIN_TICKS {
-                return ticks;
-            }
+    // The span's own order: 10^e ≤ hi - lo < 10^(e+1).
+    let e = (hi - lo).log10().floor() as i32;
+    for (m, exponent) in [(5.0, e), (2.0, e), (1.0, e), (5.0, e - 1), (2.0, e - 1)] {
+        let ticks = multiples(lo, hi, m, exponent);
+        if ticks.len() >= MIN_TICKS {
+            return ticks;
         }
-        exponent -= 1;
     }
-    vec![lo, hi]
+    // A step of 10^(e-1) is at most a tenth of the span, so at least nine multiples of it
+    // lie inside: the search ends here.
+    multiples(lo, hi, 1.0, e - 1)
 }
 
-/// A logarithmic axis's ticks and the significant digits its labels need.
+/// The multiples `k · m · 10^exponent` inside `[lo, hi]`, each written exactly.
+fn multiples(lo: f64, hi: f64, m: f64, exponent: i32) -> Vec<f64> {
+    let step = decimal(m, exponent);
+    let start = (lo / step - 1e-9).ceil() as i64;
+    let end = (hi / step + 1e-9).floor() as i64;
+    (start..=end)
+        .map(|k| decimal(k as f64 * m, exponent))
+        .filter(|v| (lo..=hi).contains(v))
+        .collect()
+}
+
+/// A logarithmic axis over a range: its ticks and the significant digits their labels
+/// need.
 pub struct LogTicks {
+    lo: f64,
+    hi: f64,
     /// The tick values, ascending ([`log_ticks`]).
-    pub values: Vec<f64>,
+    values: Vec<f64>,
     digits: usize,
 }
 
@@ -86,7 +93,20 @@ impl LogTicks {
                 })
             })
             .unwrap_or(4);
-        Self { values, digits }
+        Self {
+            lo,
+            hi,
+            values,
+            digits,
+        }
+    }
+
+    /// The plotters coordinate of the axis: logarithmic over the range, ticked at
+    /// its values (label them with [`Self::label`]).
+    pub fn coord(&self) -> WithKeyPoints<LogCoord<f64>> {
+        (self.lo..self.hi)
+            .log_scale()
+            .with_key_points(self.values.clone())
     }
 
     /// The label of the value `v`.
@@ -157,6 +177,8 @@ mod tests {
             ["0.0046", "0.0048", "0.0050", "0.0052"]
         );
         assert_eq!(labels(0.02, 0.03), ["0.020", "0.025", "0.030"]);
+        // No step of the span's own order puts three inside; a tenth of it does.
+        assert_eq!(labels(1.05, 2.95), ["1.5", "2.0", "2.5"]);
         assert_eq!(
             labels(1.2e-7, 1.5e-7),
             ["1.2e-7", "1.3e-7", "1.4e-7", "1.5e-7"]

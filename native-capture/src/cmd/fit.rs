@@ -865,10 +865,7 @@ fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
                 .margin(10)
                 .x_label_area_size(30)
                 .y_label_area_size(60)
-                .build_cartesian_2d(
-                    0..l.len().max(2),
-                    (lo..hi).log_scale().with_key_points(ticks.values.clone()),
-                )
+                .build_cartesian_2d(0..l.len().max(2), ticks.coord())
                 .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
             chart
                 .configure_mesh()

@@ -170,6 +170,7 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
             let imb = s.imbalance();
             let mean_imb = imb.iter().sum::<f64>() / imb.len().max(1) as f64;
             let n = s.captures.len().max(2);
+            // Room above and below the extreme values.
             let ticks = super::axis::LogTicks::new(lo * 0.8, hi * 1.25);
             let mut chart = ChartBuilder::on(area)
                 .caption(
@@ -182,12 +183,7 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
                 .margin(10)
                 .x_label_area_size(40)
                 .y_label_area_size(70)
-                .build_cartesian_2d(
-                    0..n,
-                    (lo * 0.8..hi * 1.25)
-                        .log_scale()
-                        .with_key_points(ticks.values.clone()),
-                )
+                .build_cartesian_2d(0..n, ticks.coord())
                 .map_err(|e| err(&e))?;
             chart
                 .configure_mesh()
@@ -222,4 +218,31 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
         root.present().map_err(|e| err(&e))?;
     }
     Ok(svg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Sensitivities within less than a decade still get a labelled axis (plotters' own
+    /// log ticks would give 0.017–0.043 none).
+    #[test]
+    fn a_narrow_range_of_sensitivities_gets_labelled_ticks() {
+        let s = Sensitivity {
+            loss: LossKind::VarianceWeighted,
+            groups: vec!["albedo_front".into(), "thickness_front".into()],
+            captures: vec![0, 1, 2],
+            values: vec![vec![0.021, 0.025], vec![0.030, 0.034], vec![0.024, 0.022]],
+        };
+        let labels: Vec<String> = ["front0_f1", "front0_b1", "back0_f1"]
+            .map(String::from)
+            .to_vec();
+        let svg = plot(&[s], &labels).unwrap();
+        for label in ["0.02", "0.03", "0.04"] {
+            assert!(
+                svg.contains(&format!("\n{label}\n")),
+                "no tick label {label}"
+            );
+        }
+    }
 }

@@ -74,6 +74,19 @@ impl Adam {
     }
 }
 
+/// A learning rate's schedule factor at step `it` of `iterations`: 1 for the first
+/// fraction `hold` of the steps, then geometric down to `final_fraction` at the last step
+/// (`hold` 0: from the first). Adam's normalised steps keep their size however small the
+/// gradient, so a fit whose gradients are noisy would otherwise shake to its end; the
+/// geometric fall shrinks that jitter by the same factor per step. `hold` is clamped to
+/// `[0, 0.99]` so the fall always has a step, and `final_fraction` to `[1e-6, 1]`.
+pub fn decay_factor(it: usize, iterations: usize, final_fraction: f64, hold: f64) -> f64 {
+    let frac = it as f64 / (iterations.max(2) - 1) as f64;
+    let hold = hold.clamp(0.0, 0.99);
+    let past = ((frac - hold) / (1.0 - hold)).clamp(0.0, 1.0);
+    final_fraction.clamp(1e-6, 1.0).powf(past)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,5 +100,19 @@ mod tests {
             opt.step(&mut x, &g);
         }
         assert!(x[0].abs() < 0.05 && (x[1] - 1.0).abs() < 0.05, "{x:?}");
+    }
+
+    /// The schedule starts at 1, holds, and ends at the final fraction on the last step.
+    #[test]
+    fn the_decay_holds_then_falls_geometrically_to_its_end() {
+        assert_eq!(decay_factor(0, 11, 0.1, 0.0), 1.0);
+        assert!((decay_factor(10, 11, 0.1, 0.0) - 0.1).abs() < 1e-12);
+        assert!((decay_factor(5, 11, 0.1, 0.0) - 0.1f64.sqrt()).abs() < 1e-12);
+        // Held for half the steps, then the same fall over the other half.
+        assert_eq!(decay_factor(5, 11, 0.1, 0.5), 1.0);
+        assert!((decay_factor(10, 11, 0.1, 0.5) - 0.1).abs() < 1e-12);
+        assert!((decay_factor(8, 11, 0.1, 0.5) - 0.1f64.powf(0.6)).abs() < 1e-12);
+        // A hold of the whole run is clamped so the last step still reaches the end.
+        assert!((decay_factor(10, 11, 0.1, 1.0) - 0.1).abs() < 1e-12);
     }
 }

@@ -119,7 +119,7 @@
 //! decay, to the same `lr_final` at the last step, the per-texel textures decaying from
 //! the first step as before (`BENCHMARKS.md`, "Holding the pooled rates").
 
-use super::adam::Adam;
+use super::adam::{decay_factor, Adam};
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
 use super::loss::{median_radiance, total_variation_owned, LossKind};
 use super::obs::{Frame, Obs, Observations, FRAMES, FRAME_WEIGHT};
@@ -1044,10 +1044,7 @@ fn pooled_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
 
 /// 1 until the fraction `hold` of the iterations, then geometric to `lr_final` at the last.
 fn decay_after(opts: &LayeredFitOptions, it: usize, hold: f64) -> f64 {
-    let frac = it as f64 / (opts.iterations.max(2) - 1) as f64;
-    let hold = hold.clamp(0.0, 0.99);
-    let past = ((frac - hold) / (1.0 - hold)).clamp(0.0, 1.0);
-    opts.lr_final.clamp(1e-6, 1.0).powf(past)
+    decay_factor(it, opts.iterations, opts.lr_final, hold)
 }
 
 /// Adam on the textures with gradients `ga`, `gt` (unconstrained), plus the coarse level's

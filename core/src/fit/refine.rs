@@ -58,7 +58,7 @@
 //! [`super::pipeline::geometry_phase`] refines with and without it through the coarser
 //! stages and goes on with the shape the full-resolution photometric loss prefers.
 
-use super::adam::Adam;
+use super::adam::{decay_factor, Adam};
 use super::basic::{frame_coefficients, BasicGlobals};
 use super::loss::{median_radiance, LossKind};
 use super::obs::{
@@ -718,9 +718,8 @@ pub fn refine_height(
             let n_active = graph.len() as f64;
             let l_total = l / norm + anchor_term(&x, &x0, 0.0, opts.anchor_weight);
             losses.push(l_total);
-            let frac = it as f64 / (stage.iterations.max(2) - 1) as f64;
             adam.learning_rate =
-                stage.learning_rate_mm * opts.lr_final.clamp(1e-6, 1.0).powf(frac.min(1.0));
+                stage.learning_rate_mm * decay_factor(it, stage.iterations, opts.lr_final, 0.0);
             step_no += 1;
             monitor.progress(
                 "geometry",

@@ -79,12 +79,19 @@
 //! while their sum misses by 6.8 %, and Adam, given the same loss in coordinates along that
 //! direction, only random-walks further along it. So the one direction gets a prior:
 //! total variation of `ln(τ_f / τ_b)` per channel, weight `split_tv_weight / texels`
-//! (default 0.003) — the layers of a leaf (palisade and spongy mesophyll) or a sheet thicken
+//! (default 0.01) — the layers of a leaf (palisade and spongy mesophyll) or a sheet thicken
 //! and thin together (veins, the felt's local mass), so their ratio varies slowly across
 //! the surface while the total does not need to. Its gradient moves `ln τ_f` and
-//! `ln τ_b` by opposite amounts, leaving the total, and everything the photos pin, to the
-//! data. On that bundle it brings the thicknesses to 9.4 / 11.3 % (true shape and globals)
-//! and 14.7 / 14.9 % in the whole pipeline (18.0 / 18.2 % without), the loss unchanged.
+//! `ln τ_b` by opposite amounts: it leaves their product alone, and so, where the layers
+//! are alike, their total and everything else the photos pin to the data. On that bundle,
+//! at 0.003, it brought the thicknesses to 9.4 / 11.3 % (true shape and globals) and
+//! 14.7 / 14.9 % in the whole pipeline (18.0 / 18.2 % without), the loss unchanged. On
+//! `example:paper`, whose photos are noisier, 0.003 left the ratio scattering by 0.45
+//! (log) about the truth's; 0.01 nearly halves that and takes the paper's thicknesses from
+//! 25 / 27 % to 20 / 21 % and the leaf's down by up to 2.5 points, the held-out
+//! predictions of both closer to the truth's, the leaf's front albedo 0.45–0.9 point
+//! further off (`BENCHMARKS.md`, "The split prior's weight"); a heavier 0.03 pulls the
+//! fitted g's and the layers' sum down with the ratio.
 
 //! ## A coarse level
 //! Each texel's 12 coordinates see only its own observations (8 per step, a few paths
@@ -216,7 +223,7 @@ impl Default for LayeredFitOptions {
 }
 
 fn default_split_tv_weight() -> f64 {
-    0.003
+    0.01
 }
 
 impl LayeredFitOptions {

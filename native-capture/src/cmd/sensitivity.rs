@@ -224,8 +224,8 @@ fn plot(results: &[Sensitivity], labels: &[String]) -> Result<String> {
 mod tests {
     use super::*;
 
-    /// Sensitivities within less than a decade still get a labelled axis (plotters' own
-    /// log ticks would give 0.017–0.043 none).
+    /// Sensitivities within less than a decade still get a labelled axis: plotters' own
+    /// log ticks over 0.017–0.043 lack these labels (checked: "no tick label 0.02").
     #[test]
     fn a_narrow_range_of_sensitivities_gets_labelled_ticks() {
         let s = Sensitivity {

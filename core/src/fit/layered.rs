@@ -1039,19 +1039,14 @@ fn evaluate(
 /// The per-texel textures' learning-rate decay factor at step `it`: geometric, to
 /// `lr_final` at the last iteration.
 fn lr_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
-    decay_after(opts, it, 0.0)
+    decay_factor(it, opts.iterations, opts.lr_final, 0.0)
 }
 
 /// The pooled coordinates' (the coarse level's and the globals') decay factor at step
 /// `it`: 1 for the first `pooled_hold` of the iterations, then geometric to `lr_final` at
 /// the last (module doc, "Pooled rates").
 fn pooled_decay(opts: &LayeredFitOptions, it: usize) -> f64 {
-    decay_after(opts, it, opts.pooled_hold)
-}
-
-/// 1 until the fraction `hold` of the iterations, then geometric to `lr_final` at the last.
-fn decay_after(opts: &LayeredFitOptions, it: usize, hold: f64) -> f64 {
-    decay_factor(it, opts.iterations, opts.lr_final, hold)
+    decay_factor(it, opts.iterations, opts.lr_final, opts.pooled_hold)
 }
 
 /// Adam on the textures with gradients `ga`, `gt` (unconstrained), plus the coarse level's

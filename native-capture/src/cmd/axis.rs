@@ -47,15 +47,15 @@ fn decimal(m: f64, e: i32) -> f64 {
 fn linear_ticks(lo: f64, hi: f64) -> Vec<f64> {
     // The span's own order: 10^e ≤ hi - lo < 10^(e+1).
     let e = (hi - lo).log10().floor() as i32;
-    for (m, exponent) in [(5.0, e), (2.0, e), (1.0, e), (5.0, e - 1), (2.0, e - 1)] {
+    for (m, exponent) in [(5.0, e), (2.0, e), (1.0, e), (5.0, e - 1)] {
         let ticks = multiples(lo, hi, m, exponent);
         if ticks.len() >= MIN_TICKS {
             return ticks;
         }
     }
-    // A step of 10^(e-1) is at most a tenth of the span, so at least nine multiples of it
-    // lie inside: the search ends here.
-    multiples(lo, hi, 1.0, e - 1)
+    // A step of 2 · 10^(e-1) is at most a fifth of the span, so at least four multiples
+    // of it lie inside: the search ends here.
+    multiples(lo, hi, 2.0, e - 1)
 }
 
 /// The multiples `k · m · 10^exponent` inside `[lo, hi]`, each written exactly.
@@ -130,6 +130,13 @@ fn format_digits(v: f64, digits: usize) -> String {
     }
 }
 
+/// Whether an SVG drawn by plotters carries the axis label `label` (plotters writes each
+/// label's text on a line of its own). For the plots' tests.
+#[cfg(test)]
+pub fn svg_has_label(svg: &str, label: &str) -> bool {
+    svg.contains(&format!("\n{label}\n"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -161,6 +168,21 @@ mod tests {
             let mut distinct = l.clone();
             distinct.dedup();
             assert_eq!(distinct.len(), l.len(), "{lo}..{hi}: {l:?}");
+        }
+    }
+
+    /// The linear search's last step always puts three in: spans from just over a power
+    /// of ten to just under the next, at offsets across several decades.
+    #[test]
+    fn the_linear_search_always_ends_with_three_ticks() {
+        for e in -6..=3 {
+            for k in 0..=90 {
+                let span = 10f64.powi(e) * (1.0 + k as f64 * 0.1);
+                for lo in [1e-7, 0.0123, 0.5, 1.05, 7.7, 123.4] {
+                    let t = linear_ticks(lo, lo + span);
+                    assert!(t.len() >= MIN_TICKS, "{lo} + {span}: {t:?}");
+                }
+            }
         }
     }
 

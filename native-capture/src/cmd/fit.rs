@@ -902,7 +902,7 @@ mod tests {
         let svg = std::fs::read_to_string(&path).unwrap();
         for label in ["0.24", "0.26", "0.28"] {
             assert!(
-                svg.contains(&format!("\n{label}\n")),
+                super::super::axis::svg_has_label(&svg, label),
                 "no tick label {label}"
             );
         }

@@ -240,7 +240,7 @@ mod tests {
         let svg = plot(&[s], &labels).unwrap();
         for label in ["0.02", "0.03", "0.04"] {
             assert!(
-                svg.contains(&format!("\n{label}\n")),
+                super::super::axis::svg_has_label(&svg, label),
                 "no tick label {label}"
             );
         }

@@ -602,6 +602,8 @@ mod tests {
         let o = parse_options(r#"{"iterations": 7, "tv_weight": 0.1}"#).unwrap();
         assert_eq!(o.iterations, 7);
         assert_eq!(o.samples, LayeredFitOptions::default().samples);
+        let t = parse_options(r#"{"thickness_tv_weight": 1}"#).unwrap();
+        assert_eq!(t.thickness_tv_weight, 1.0);
         assert!(parse_options(r#"{"iterationz": 7}"#)
             .unwrap_err()
             .contains("iterationz"));

@@ -92,6 +92,25 @@
 //! predictions of both closer to the truth's, the leaf's front albedo 0.45–0.9 point
 //! further off (`BENCHMARKS.md`, "The split prior's weight"); a heavier 0.03 pulls the
 //! fitted g's and the layers' sum down with the ratio.
+//!
+//! ## Smooth thicknesses (off by default)
+//! The transmission photos, which mainly pin the thicknesses, are the noisiest, and each
+//! texel's thickness follows its own observations' noise: on `example:paper` (64 spp) the
+//! fitted thicknesses' error has a texel-scale part (the error less its Gaussian blur of
+//! 2 texels) of 12.7 %, where the truth varies by 2 % at that scale. The paper smooths its
+//! maps by total variation (Sec. 6.2); `thickness_tv_weight` adds it on the log
+//! thicknesses alone, with weight `thickness_tv_weight · L̄ / texels`, `L̄` the data loss's
+//! recent level ([`loss_level`]). The data term is relative, divided by `Σ w y²`, which
+//! grows with the photos' signal-to-noise ratio, so a fixed weight weighs most where the
+//! photos are cleanest — the wrong way round for a prior: read as a negative log
+//! posterior, a relative loss whose residuals sit at a noise level `s²` is the
+//! likelihood's term scaled by `s²`, so a fixed prior enters it multiplied by `s²`, which
+//! the data loss estimates. Measured (`BENCHMARKS.md`, "Smooth thicknesses"): a fixed
+//! weight of 0.01 took the paper's held-out error against the truth from 14.78 to
+//! 11.31 % and doubled the leaf's (6.40 → 13.33 %), whose veins are real texel-scale
+//! structure and whose loss sits 11× lower; in units of the loss level, weight 1 took the
+//! paper to 10.14 % and the leaf to 8.07 %, weight 0.3 left the leaf where it was (not yet
+//! run on the paper). So the term stays off until a weight is measured to serve both.
 
 //! ## A coarse level
 //! Each texel's 12 coordinates see only its own observations (8 per step, a few paths
@@ -164,6 +183,12 @@ pub struct LayeredFitOptions {
     pub loss: LossKind,
     /// Weight of the total variation of the textures (0: none).
     pub tv_weight: f64,
+    /// Weight of a further total variation of the log thicknesses alone, in units of the
+    /// data loss's recent level ([`loss_level`]), added to `tv_weight`'s on those six
+    /// channels (0: none; module doc, "Smooth thicknesses"). Absent from older settings:
+    /// the default.
+    #[serde(default = "default_thickness_tv_weight")]
+    pub thickness_tv_weight: f64,
     /// Weight of the total variation of the layers' thickness ratio `ln(τ_f / τ_b)` per
     /// channel (0: none): the direction the photos hardly pin (module doc).
     #[serde(default = "default_split_tv_weight")]
@@ -208,6 +233,7 @@ impl Default for LayeredFitOptions {
             lr_final: 0.1,
             loss: LossKind::VarianceWeighted,
             tv_weight: 0.0,
+            thickness_tv_weight: default_thickness_tv_weight(),
             split_tv_weight: default_split_tv_weight(),
             fit_globals: true,
             globals_fraction: 0.1,
@@ -226,13 +252,58 @@ fn default_split_tv_weight() -> f64 {
     0.01
 }
 
+fn default_thickness_tv_weight() -> f64 {
+    0.0
+}
+
+/// Steps whose data loss [`loss_level`] takes the median of.
+const LOSS_LEVEL_STEPS: usize = 10;
+
+/// The data loss's recent level: the median of the last ten steps' losses
+/// (each an unbiased estimate, which can come out negative: clamped at 0), 0 before the
+/// first step. It scales `thickness_tv_weight` (module doc, "Smooth thicknesses").
+pub fn loss_level(losses: &[f64]) -> f64 {
+    let mut last: Vec<f64> = losses[losses.len().saturating_sub(LOSS_LEVEL_STEPS)..]
+        .iter()
+        .map(|l| l.max(0.0))
+        .collect();
+    if last.is_empty() {
+        return 0.0;
+    }
+    last.sort_by(f64::total_cmp);
+    let m = last.len() / 2;
+    if last.len() % 2 == 1 {
+        last[m]
+    } else {
+        0.5 * (last[m - 1] + last[m])
+    }
+}
+
+/// The total-variation terms' weights over the fit's observed texels
+/// ([`LayeredFitOptions::tv_lambdas`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TvLambdas {
+    /// Each albedo channel's.
+    albedo: f64,
+    /// Each log-thickness channel's (`tv_weight`'s and `thickness_tv_weight`'s).
+    thickness: f64,
+    /// Each channel's log thickness ratio of the layers.
+    split: f64,
+}
+
 impl LayeredFitOptions {
-    /// `(tv_weight, split_tv_weight)` over the fit's `texels` observed texels (so the
-    /// terms do not grow with the resolution); none when both are off.
-    fn tv_lambdas(&self, texels: usize) -> Option<(f64, f64)> {
+    /// The total-variation weights over the fit's `texels` observed texels (so the terms
+    /// do not grow with the resolution), `loss_level` the data loss's ([`loss_level`]);
+    /// none when all are off.
+    fn tv_lambdas(&self, texels: usize, loss_level: f64) -> Option<TvLambdas> {
         let per_texel = 1.0 / texels.max(1) as f64;
-        (self.tv_weight > 0.0 || self.split_tv_weight > 0.0)
-            .then_some((self.tv_weight * per_texel, self.split_tv_weight * per_texel))
+        let thickness = self.tv_weight.max(0.0) + self.thickness_tv_weight.max(0.0) * loss_level;
+        let l = TvLambdas {
+            albedo: self.tv_weight.max(0.0) * per_texel,
+            thickness: thickness * per_texel,
+            split: self.split_tv_weight.max(0.0) * per_texel,
+        };
+        (l.albedo > 0.0 || l.thickness > 0.0 || l.split > 0.0).then_some(l)
     }
     /// Whether the textures' coarse level is on.
     fn coarse_on(&self) -> bool {
@@ -923,8 +994,8 @@ fn globals_gradient(
 /// thicknesses), of the texels `texels` (grid indices) with parameters `tex` and of the
 /// `halo` texels (another tile's, fixed here); its value counts only the terms `texels`
 /// own, its gradient (added into `ga`, `gt`, unconstrained) is that of every term.
-/// `(lambda, lambda_split)` are [`LayeredFitOptions::tv_lambdas`] (the textures' and the
-/// layers' log thickness ratio per channel); a zero weight skips its terms.
+/// `lambdas` are [`LayeredFitOptions::tv_lambdas`] (per albedo, log-thickness and
+/// log-thickness-ratio channel); a zero weight skips its terms.
 #[allow(clippy::too_many_arguments)]
 fn tv_terms(
     width: usize,
@@ -932,7 +1003,7 @@ fn tv_terms(
     texels: &[u32],
     tex: &[TexelParams],
     halo: (&[u32], &[TexelParams]),
-    (lambda, lambda_split): (f64, f64),
+    lambdas: TvLambdas,
     ga: &mut [f64],
     gt: &mut [f64],
 ) -> f64 {
@@ -954,7 +1025,11 @@ fn tv_terms(
         // q < 6: albedo (front RGB, back RGB) in value; q < 12: log thickness; else the
         // log thickness ratio of the layers, channel q − 12.
         let (layer, c) = ((q % 6) / 3, q % 3);
-        let weight = if q < 12 { lambda } else { lambda_split };
+        let weight = match q {
+            0..6 => lambdas.albedo,
+            6..12 => lambdas.thickness,
+            _ => lambdas.split,
+        };
         if weight <= 0.0 {
             continue;
         }
@@ -1014,7 +1089,7 @@ fn evaluate(
     }
     let gg = globals_gradient(glob, &g, norm, opts);
     let mut tv = 0.0;
-    if let Some(lambdas) = opts.tv_lambdas(n) {
+    if let Some(lambdas) = opts.tv_lambdas(n, loss_level(&state.losses)) {
         tv = tv_terms(
             obs.width,
             obs.height,
@@ -1468,6 +1543,45 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn the_loss_level_is_the_median_of_the_last_steps() {
+        assert_eq!(loss_level(&[]), 0.0);
+        // Negative unbiased estimates count as 0.
+        assert_eq!(loss_level(&[0.3, -0.1, 0.2]), 0.2);
+        assert!((loss_level(&[0.4, 0.1, 0.2, 0.3]) - 0.25).abs() < 1e-15);
+        // Only the last ten: the early 9.0s do not enter, and the spike at the end moves
+        // the median only to the next value's midpoint (0.05 → 0.055).
+        let mut l = vec![9.0; 5];
+        l.extend((1..=9).map(|k| k as f64 * 0.01));
+        l.push(5.0);
+        assert_eq!(l.len(), 15);
+        assert!((loss_level(&l) - 0.055).abs() < 1e-12, "{}", loss_level(&l));
+    }
+
+    #[test]
+    fn the_thickness_tv_weight_is_in_units_of_the_loss_level() {
+        let opts = LayeredFitOptions {
+            tv_weight: 0.0,
+            thickness_tv_weight: 2.0,
+            split_tv_weight: 0.0,
+            ..Default::default()
+        };
+        // Before the first step there is no level, so no term at all.
+        assert_eq!(opts.tv_lambdas(100, 0.0), None);
+        let l = opts.tv_lambdas(100, 0.01).unwrap();
+        assert_eq!(l.albedo, 0.0);
+        assert!((l.thickness - 2.0 * 0.01 / 100.0).abs() < 1e-15);
+        assert_eq!(l.split, 0.0);
+        // `tv_weight` adds to both, unscaled.
+        let both = LayeredFitOptions {
+            tv_weight: 0.5,
+            ..opts
+        };
+        let l = both.tv_lambdas(100, 0.01).unwrap();
+        assert!((l.albedo - 0.005).abs() < 1e-15);
+        assert!((l.thickness - (0.5 + 0.02) / 100.0).abs() < 1e-15);
+    }
+
+    #[test]
     fn gradient_matches_central_differences_on_fixed_paths() {
         // The loss of one step's random numbers, evaluated with paths held fixed at the
         // current point (reweighted, as the derivatives are), against central differences
@@ -1756,7 +1870,20 @@ pub(crate) mod tests {
         let texels = [0u32, 1, 2];
         let run = |tex: &[TexelParams]| {
             let (mut ga, mut gt) = (vec![0.0; 18], vec![0.0; 18]);
-            let tv = tv_terms(3, 1, &texels, tex, (&[], &[]), (0.0, 1.0), &mut ga, &mut gt);
+            let tv = tv_terms(
+                3,
+                1,
+                &texels,
+                tex,
+                (&[], &[]),
+                TvLambdas {
+                    albedo: 0.0,
+                    thickness: 0.0,
+                    split: 1.0,
+                },
+                &mut ga,
+                &mut gt,
+            );
             (tv, ga, gt)
         };
         let (tv, ga, gt) = run(&[texel(1.0, 2.0), texel(3.0, 6.0), texel(0.5, 1.0)]);

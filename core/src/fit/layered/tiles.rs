@@ -66,6 +66,10 @@ pub struct TileStep {
     pub scale: f64,
     /// Observed texels over all tiles (the TV weight).
     pub total_texels: usize,
+    /// The data loss's recent level over all tiles ([`super::loss_level`]; the thickness
+    /// TV's weight). Absent from older requests: 0.
+    #[serde(default)]
+    pub loss_level: f64,
     pub halo: Halo,
 }
 
@@ -227,7 +231,7 @@ impl TileFit {
         }
         let n = out.len();
         let (mut ga, mut gt) = (vec![0.0; 6 * n], vec![0.0; 6 * n]);
-        if let Some(lambdas) = opts.tv_lambdas(req.total_texels) {
+        if let Some(lambdas) = opts.tv_lambdas(req.total_texels, req.loss_level) {
             let a: Vec<f64> = req
                 .halo
                 .theta
@@ -417,6 +421,7 @@ impl TileCoordinator {
             theta_globals: self.theta_globals.clone(),
             scale: self.scale,
             total_texels: self.total_texels,
+            loss_level: super::loss_level(&self.losses),
             halo,
         }
     }
@@ -954,6 +959,7 @@ mod tests {
         let opts = LayeredFitOptions {
             iterations: 4,
             tv_weight: 0.5,
+            thickness_tv_weight: 0.3,
             split_tv_weight: 0.5,
             globals_fraction: 0.5,
             variance_samples: 4,

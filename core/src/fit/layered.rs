@@ -109,8 +109,11 @@
 //! weight of 0.01 took the paper's held-out error against the truth from 14.78 to
 //! 11.31 % and doubled the leaf's (6.40 → 13.33 %), whose veins are real texel-scale
 //! structure and whose loss sits 11× lower; in units of the loss level, weight 1 took the
-//! paper to 10.14 % and the leaf to 8.07 %, weight 0.3 left the leaf where it was (not yet
-//! run on the paper). So the term stays off until a weight is measured to serve both.
+//! paper to 10.14 % and the leaf to 8.07 %; weight 0.3 left the leaf's first seed where it
+//! was and took the paper to 12.90 %, but on the leaf's second seed one outlying step (its
+//! loss 8× the level) derailed the globals, a fragility of the steps rather than of the
+//! term that skipping such steps mended in an experiment. So the term stays off until that
+//! is in the code and a weight is measured to serve both.
 
 //! ## A coarse level
 //! Each texel's 12 coordinates see only its own observations (8 per step, a few paths

@@ -604,6 +604,12 @@ mod tests {
         assert_eq!(o.samples, LayeredFitOptions::default().samples);
         let t = parse_options(r#"{"thickness_tv_weight": 1}"#).unwrap();
         assert_eq!(t.thickness_tv_weight, 1.0);
+        let off = parse_options(r#"{"outlier_loss_ratio": 0}"#).unwrap();
+        assert_eq!(off.outlier_loss_ratio, 0.0);
+        assert_eq!(
+            o.outlier_loss_ratio,
+            LayeredFitOptions::default().outlier_loss_ratio
+        );
         assert!(parse_options(r#"{"iterationz": 7}"#)
             .unwrap_err()
             .contains("iterationz"));

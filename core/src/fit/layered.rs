@@ -93,7 +93,7 @@
 //! further off (`BENCHMARKS.md`, "The split prior's weight"); a heavier 0.03 pulls the
 //! fitted g's and the layers' sum down with the ratio.
 //!
-//! ## Smooth thicknesses (off by default)
+//! ## Smooth thicknesses (weight 0.3)
 //! The transmission photos, which mainly pin the thicknesses, are the noisiest, and each
 //! texel's thickness follows its own observations' noise: on `example:paper` (64 spp) the
 //! fitted thicknesses' error has a texel-scale part (the error less its Gaussian blur of
@@ -109,11 +109,23 @@
 //! weight of 0.01 took the paper's held-out error against the truth from 14.78 to
 //! 11.31 % and doubled the leaf's (6.40 → 13.33 %), whose veins are real texel-scale
 //! structure and whose loss sits 11× lower; in units of the loss level, weight 1 took the
-//! paper to 10.14 % and the leaf to 8.07 %; weight 0.3 left the leaf's first seed where it
-//! was and took the paper to 12.90 %, but on the leaf's second seed one outlying step (its
-//! loss 8× the level) derailed the globals, a fragility of the steps rather than of the
-//! term that skipping such steps mended in an experiment. So the term stays off until that
-//! is in the code and a weight is measured to serve both.
+//! paper to 10.14 % and the leaf to 8.07 %; weight 0.3, the default, took the paper to
+//! 12.90 % (thicknesses 19.95 / 20.9 → 13.85 / 17.04 %) and the leaf's two seeds from 6.40
+//! and 6.49 % to 6.34 and 6.32 %, the last with one step skipped as an outlier (below).
+//!
+//! ## Outlying steps
+//! Each step's gradient comes from a few paths per observation, and its estimate is
+//! heavy-tailed: once in a while a step's data loss comes out many times the level of the
+//! steps before it, and its gradient with it. Adam's first moment carries such a
+//! gradient into the next ten or so steps, and the pooled globals, whose rates are the
+//! largest, go with it: on the leaf (seed 2, thickness TV 0.3) one step at 8.3× the level
+//! raised the loss for ten steps and left the fit in another basin (α_back 0.39, g_back
+//! 0.05 against 0.45, 0.2; held-out error against the truth 12.86 % against 6.49 %). So a
+//! step whose loss exceeds `outlier_loss_ratio` (4) times [`loss_level`] is not applied:
+//! the iteration (and with it the schedule) moves on, the parameters and Adam's moments do
+//! not, and [`LayeredState::skipped`] records it. The same fit then skipped that step alone
+//! and came out at 6.32 %; the other fits measured had no step over 3× their level, so
+//! the rule leaves them as they were to the bit (`BENCHMARKS.md`, "Smooth thicknesses").
 
 //! ## A coarse level
 //! Each texel's 12 coordinates see only its own observations (8 per step, a few paths
@@ -196,6 +208,12 @@ pub struct LayeredFitOptions {
     /// channel (0: none): the direction the photos hardly pin (module doc).
     #[serde(default = "default_split_tv_weight")]
     pub split_tv_weight: f64,
+    /// A step whose data loss exceeds this multiple of the loss's recent level
+    /// ([`loss_level`]) is not applied: one heavy-tailed estimate would otherwise kick the
+    /// globals out of their basin (module doc, "Outlying steps"). 0: every step is applied.
+    /// Absent from older settings: the default.
+    #[serde(default = "default_outlier_loss_ratio")]
+    pub outlier_loss_ratio: f64,
     /// Whether the globals are fitted.
     pub fit_globals: bool,
     /// Fraction of texels per step whose paths carry the globals' derivatives.
@@ -238,6 +256,7 @@ impl Default for LayeredFitOptions {
             tv_weight: 0.0,
             thickness_tv_weight: default_thickness_tv_weight(),
             split_tv_weight: default_split_tv_weight(),
+            outlier_loss_ratio: default_outlier_loss_ratio(),
             fit_globals: true,
             globals_fraction: 0.1,
             variance_samples: 8,
@@ -256,7 +275,11 @@ fn default_split_tv_weight() -> f64 {
 }
 
 fn default_thickness_tv_weight() -> f64 {
-    0.0
+    0.3
+}
+
+fn default_outlier_loss_ratio() -> f64 {
+    4.0
 }
 
 /// Steps whose data loss [`loss_level`] takes the median of.
@@ -280,6 +303,14 @@ pub fn loss_level(losses: &[f64]) -> f64 {
     } else {
         0.5 * (last[m - 1] + last[m])
     }
+}
+
+/// Whether a step whose data loss is `loss`, after steps whose losses were `losses`, is an
+/// outlier that is not applied: its loss exceeds `ratio` times their level
+/// ([`loss_level`]; never before the first step, nor with `ratio` 0).
+pub fn is_outlier_step(loss: f64, losses: &[f64], ratio: f64) -> bool {
+    let level = loss_level(losses);
+    ratio > 0.0 && level > 0.0 && loss > ratio * level
 }
 
 /// The total-variation terms' weights over the fit's observed texels
@@ -353,6 +384,14 @@ impl LayeredFitOptions {
             return Err(FitError::Invalid(format!(
                 "layered fit: variance_ema must be in (0, 1], got {}",
                 self.variance_ema
+            )));
+        }
+        if !(self.outlier_loss_ratio == 0.0
+            || (self.outlier_loss_ratio.is_finite() && self.outlier_loss_ratio > 1.0))
+        {
+            return Err(FitError::Invalid(format!(
+                "layered fit: outlier_loss_ratio must be 0 (off) or a finite ratio above 1, got {}",
+                self.outlier_loss_ratio
             )));
         }
         Ok(())
@@ -755,6 +794,9 @@ pub struct LayeredState {
     /// ([`tiles`]) then draws the same numbers per texel as the whole.
     #[serde(default)]
     pub keyed_by_texel: bool,
+    /// The steps not applied, their losses outliers (`LayeredFitOptions::outlier_loss_ratio`).
+    #[serde(default)]
+    pub skipped: Vec<usize>,
 }
 
 impl LayeredState {
@@ -905,6 +947,7 @@ pub fn start_with(
         stats: Vec::new(),
         coarse_grid: None,
         keyed_by_texel,
+        skipped: Vec::new(),
     };
     state.stats = measure_stats(&state, obs, opts, monitor)?;
     Ok(state)
@@ -1301,6 +1344,20 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
+    if is_outlier_step(ev.loss, &state.losses, opts.outlier_loss_ratio) {
+        // Not applied: neither the parameters nor Adam's moments see this gradient; the
+        // schedule moves on and the loss is recorded (module doc, "Outlying steps").
+        state.skipped.push(it);
+        state.iteration += 1;
+        state.losses.push(ev.loss);
+        monitor.progress(
+            "layered",
+            state.iteration as u64,
+            opts.iterations as u64,
+            Some(ev.loss + ev.tv),
+        );
+        return Ok(ev.loss);
+    }
     let coarse = CoarseGrid::of(&mut state.coarse_grid, obs, opts).map(|grid| {
         let g = grid.sums(&ev.g_albedo, &ev.g_thickness);
         coarse_offsets(&mut state.adam_coarse, &g, opts, it)
@@ -1582,6 +1639,65 @@ pub(crate) mod tests {
         let l = both.tv_lambdas(100, 0.01).unwrap();
         assert!((l.albedo - 0.005).abs() < 1e-15);
         assert!((l.thickness - (0.5 + 0.02) / 100.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn an_outlying_step_is_one_whose_loss_exceeds_the_ratio_of_the_level() {
+        // No level before the first step.
+        assert!(!is_outlier_step(1.0, &[], 4.0));
+        let level = [0.001; 10];
+        assert!(is_outlier_step(0.0041, &level, 4.0));
+        assert!(!is_outlier_step(0.0039, &level, 4.0));
+        // Ratio 0: off.
+        assert!(!is_outlier_step(1.0, &level, 0.0));
+        let bad = LayeredFitOptions {
+            outlier_loss_ratio: 0.5,
+            ..Default::default()
+        };
+        let e = bad.check().unwrap_err().to_string();
+        assert!(e.contains("outlier_loss_ratio"), "{e}");
+    }
+
+    #[test]
+    fn an_outlying_step_is_recorded_and_not_applied() {
+        let (o, init) = tiny();
+        let opts = LayeredFitOptions {
+            samples: 4,
+            obs_per_texel: 3,
+            globals_fraction: 1.0,
+            ..Default::default()
+        };
+        let mut state = start(&o, &init, &opts, &Silent).unwrap();
+        step(&mut state, &o, &opts, &Silent).unwrap();
+        // A first loss far below any real one makes the next step an outlier.
+        state.losses[0] = 1e-12;
+        let before = state.clone();
+        let json = |a: &Adam| serde_json::to_string(a).unwrap();
+        let loss = step(&mut state, &o, &opts, &Silent).unwrap();
+        assert!(loss > 4e-12, "{loss}");
+        assert_eq!(state.skipped, [1]);
+        assert_eq!(state.iteration, 2);
+        assert_eq!(state.losses, [1e-12, loss]);
+        assert_eq!(state.theta_albedo, before.theta_albedo);
+        assert_eq!(state.theta_thickness, before.theta_thickness);
+        assert_eq!(state.theta_globals, before.theta_globals);
+        for (a, b) in [
+            (&state.adam_albedo, &before.adam_albedo),
+            (&state.adam_thickness, &before.adam_thickness),
+            (&state.adam_globals, &before.adam_globals),
+        ] {
+            assert_eq!(json(a), json(b));
+        }
+        // The same step with the rule off is applied.
+        let mut applied = before.clone();
+        let off = LayeredFitOptions {
+            outlier_loss_ratio: 0.0,
+            ..opts
+        };
+        assert_eq!(step(&mut applied, &o, &off, &Silent).unwrap(), loss);
+        assert!(applied.skipped.is_empty());
+        assert_ne!(applied.theta_albedo, before.theta_albedo);
+        assert_ne!(applied.theta_globals, before.theta_globals);
     }
 
     #[test]

@@ -643,7 +643,15 @@ pub fn run(args: Args) -> Result<()> {
                 lf.losses.last().copied().unwrap_or(0.0),
                 lf.globals
             );
-            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals});
+            if !state.skipped.is_empty() {
+                eprintln!(
+                    "layered: {} step(s) not applied, their losses over {}× the recent level: {:?}",
+                    state.skipped.len(),
+                    lopts.outlier_loss_ratio,
+                    state.skipped
+                );
+            }
+            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals, "skipped_steps": state.skipped});
             if !start_record.is_null() {
                 rec["start"] = start_record;
             }

@@ -31,10 +31,10 @@
 //!    tile ([`TileFit::apply`]): steps its textures, → its border for the next halo.
 
 use super::{
-    check_sizes, coarse_offsets, globals_gradient, globals_of, globals_step, layered_params,
-    measure_stats, predict_obs, start_with, texel_terms, texels_of, texture_gradients,
-    texture_step, theta_of_globals, tv_terms, CoarseGrid, LayeredFit, LayeredFitOptions,
-    LayeredState, TexelGrad,
+    check_sizes, coarse_offsets, globals_gradient, globals_of, globals_step, is_outlier_step,
+    layered_params, measure_stats, predict_obs, start_with, texel_terms, texels_of,
+    texture_gradients, texture_step, theta_of_globals, tv_terms, CoarseGrid, LayeredFit,
+    LayeredFitOptions, LayeredState, TexelGrad,
 };
 use crate::bundle::Bundle;
 use crate::fit::adam::Adam;
@@ -117,6 +117,10 @@ pub struct TileApply {
     /// (empty: the level is off), added to each texel of the block after its own step.
     #[serde(default)]
     pub coarse: Vec<(u32, [f64; 12])>,
+    /// The step is an outlier and not applied ([`super::is_outlier_step`]): the tiles
+    /// only record it. Absent from older answers: applied.
+    #[serde(default)]
+    pub skip: bool,
 }
 
 /// The gradient of a step between [`TileFit::partial`] and [`TileFit::apply`].
@@ -303,6 +307,12 @@ impl TileFit {
                 )))
             }
         };
+        if a.skip {
+            self.state.skipped.push(a.iteration);
+            self.state.iteration += 1;
+            self.state.losses.push(a.loss);
+            return Ok(self.border(obs));
+        }
         let norm = a.norm.max(1e-300);
         let (mut ga, mut gt) = texture_gradients(&p.out, &p.tex, norm);
         for (x, y) in ga.iter_mut().zip(&p.tv_albedo) {
@@ -441,6 +451,20 @@ impl TileCoordinator {
         let norm = partials.iter().map(|p| p.norm).sum::<f64>().max(1e-300);
         let loss = partials.iter().map(|p| p.loss).sum::<f64>() / norm;
         let tv: f64 = partials.iter().map(|p| p.tv).sum();
+        let it = self.iteration;
+        if is_outlier_step(loss, &self.losses, opts.outlier_loss_ratio) {
+            // As the whole fit's `step`: not applied, recorded.
+            self.iteration += 1;
+            self.losses.push(loss);
+            self.objective.push(loss + tv);
+            return Ok(TileApply {
+                iteration: it,
+                norm,
+                loss,
+                coarse: Vec::new(),
+                skip: true,
+            });
+        }
         let mut glob = [0.0; 5];
         for p in partials {
             for (a, b) in glob.iter_mut().zip(p.glob) {
@@ -449,7 +473,6 @@ impl TileCoordinator {
         }
         let g = self.globals();
         let gg = globals_gradient(glob, &g, norm, opts);
-        let it = self.iteration;
         let coarse = self.coarse_step(partials, norm, opts, it)?;
         globals_step(
             &mut self.adam_globals,
@@ -466,6 +489,7 @@ impl TileCoordinator {
             norm,
             loss,
             coarse,
+            skip: false,
         })
     }
 
@@ -968,11 +992,18 @@ mod tests {
             lr_coarse: 0.05,
             ..Default::default()
         };
-        let steps = 3;
+        let steps = 4;
+        // A first loss far below the next makes step 1 an outlier in both (not applied;
+        // `outlier_loss_ratio`); steps 2 and 3 then have a loss level for the thickness TV.
+        let outlier_history = 1e-12;
         let mut whole = start_with(&o, &init, &opts, true, &Silent).unwrap();
-        for _ in 0..steps {
+        for s in 0..steps {
             step(&mut whole, &o, &opts, &Silent).unwrap();
+            if s == 0 {
+                whole.losses[0] = outlier_history;
+            }
         }
+        assert_eq!(whole.skipped, [1]);
         let rects = bands(&mask_of(&o), 3);
         assert_eq!(rects.len(), 3);
         let tile_of = |r: TexelRect| {
@@ -998,7 +1029,7 @@ mod tests {
         let mut coord = TileCoordinator::new(&init.globals, &opts, o.len(), radiances.into_iter());
         assert_eq!(coord.scale, whole.scale);
         let mut borders: Vec<Halo> = tiles.iter().map(|(to, f)| f.border(to)).collect();
-        for _ in 0..steps {
+        for s in 0..steps {
             let partials: Vec<TilePartial> = tiles
                 .iter_mut()
                 .zip(&rects)
@@ -1008,10 +1039,14 @@ mod tests {
                 })
                 .collect();
             let apply = coord.reduce(&partials, &opts).unwrap();
+            assert_eq!(apply.skip, s == 1);
             borders = tiles
                 .iter_mut()
                 .map(|(to, f)| f.apply(to, &opts, &apply).unwrap())
                 .collect();
+            if s == 0 {
+                coord.losses[0] = outlier_history;
+            }
         }
         // The same losses and parameters, up to the order of floating-point sums.
         let close = |a: f64, b: f64, what: &str| {
@@ -1030,6 +1065,7 @@ mod tests {
         let mut moved = 0.0f64;
         for (to, f) in &tiles {
             assert_eq!(f.state.iteration, steps);
+            assert_eq!(f.state.skipped, [1]);
             for (k, t) in to.texels.iter().enumerate() {
                 let q = o.texels.binary_search(t).unwrap();
                 for c in 0..6 {

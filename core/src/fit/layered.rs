@@ -124,8 +124,9 @@
 //! step whose loss exceeds `outlier_loss_ratio` (4) times [`loss_level`] is not applied:
 //! the iteration (and with it the schedule) moves on, the parameters and Adam's moments do
 //! not, and [`LayeredState::skipped`] records it. The same fit then skipped that step alone
-//! and came out at 6.32 %; the other fits measured had no step over 3× their level, so
-//! the rule leaves them as they were to the bit (`BENCHMARKS.md`, "Smooth thicknesses").
+//! and came out at 6.32 %; the other fits measured had none over 4× (their worst 1.2–3.0×
+//! their level), so the rule leaves them as they were to the bit (`BENCHMARKS.md`,
+//! "Smooth thicknesses").
 
 //! ## A coarse level
 //! Each texel's 12 coordinates see only its own observations (8 per step, a few paths

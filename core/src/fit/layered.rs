@@ -1345,20 +1345,33 @@ pub fn step(
         state.theta_globals.clone(),
     );
     let ev = evaluate(state, obs, opts, (&theta.0, &theta.1, &theta.2), it);
-    if is_outlier_step(ev.loss, &state.losses, opts.outlier_loss_ratio) {
+    let (loss, objective) = (ev.loss, ev.loss + ev.tv);
+    if is_outlier_step(loss, &state.losses, opts.outlier_loss_ratio) {
         // Not applied: neither the parameters nor Adam's moments see this gradient; the
         // schedule moves on and the loss is recorded (module doc, "Outlying steps").
         state.skipped.push(it);
-        state.iteration += 1;
-        state.losses.push(ev.loss);
-        monitor.progress(
-            "layered",
-            state.iteration as u64,
-            opts.iterations as u64,
-            Some(ev.loss + ev.tv),
-        );
-        return Ok(ev.loss);
+    } else {
+        apply_step(state, obs, opts, ev, it);
     }
+    state.iteration += 1;
+    state.losses.push(loss);
+    monitor.progress(
+        "layered",
+        state.iteration as u64,
+        opts.iterations as u64,
+        Some(objective),
+    );
+    Ok(loss)
+}
+
+/// Step `it`'s update from its evaluation `ev`: the coarse level, the textures, the globals.
+fn apply_step(
+    state: &mut LayeredState,
+    obs: &Observations,
+    opts: &LayeredFitOptions,
+    ev: Evaluation,
+    it: usize,
+) {
     let coarse = CoarseGrid::of(&mut state.coarse_grid, obs, opts).map(|grid| {
         let g = grid.sums(&ev.g_albedo, &ev.g_thickness);
         coarse_offsets(&mut state.adam_coarse, &g, opts, it)
@@ -1379,15 +1392,6 @@ pub fn step(
         opts,
         it,
     );
-    state.iteration += 1;
-    state.losses.push(ev.loss);
-    monitor.progress(
-        "layered",
-        state.iteration as u64,
-        opts.iterations as u64,
-        Some(ev.loss + ev.tv),
-    );
-    Ok(ev.loss)
 }
 
 /// The whole layered phase: [`start`], then [`step`] until `opts.iterations`.

@@ -309,10 +309,22 @@ impl TileFit {
         };
         if a.skip {
             self.state.skipped.push(a.iteration);
-            self.state.iteration += 1;
-            self.state.losses.push(a.loss);
-            return Ok(self.border(obs));
+        } else {
+            self.step_textures(obs, opts, a, p);
         }
+        self.state.iteration += 1;
+        self.state.losses.push(a.loss);
+        Ok(self.border(obs))
+    }
+
+    /// The textures' step of [`TileFit::apply`] from the tile's evaluated step `p`.
+    fn step_textures(
+        &mut self,
+        obs: &Observations,
+        opts: &LayeredFitOptions,
+        a: &TileApply,
+        p: Pending,
+    ) {
         let norm = a.norm.max(1e-300);
         let (mut ga, mut gt) = texture_gradients(&p.out, &p.tex, norm);
         for (x, y) in ga.iter_mut().zip(&p.tv_albedo) {
@@ -340,9 +352,6 @@ impl TileFit {
             updates,
             coarse.as_deref(),
         );
-        self.state.iteration += 1;
-        self.state.losses.push(a.loss);
-        Ok(self.border(obs))
     }
 
     /// The tile's texels on its rectangle's edge, which neighbouring tiles' halos need.
@@ -452,19 +461,34 @@ impl TileCoordinator {
         let loss = partials.iter().map(|p| p.loss).sum::<f64>() / norm;
         let tv: f64 = partials.iter().map(|p| p.tv).sum();
         let it = self.iteration;
-        if is_outlier_step(loss, &self.losses, opts.outlier_loss_ratio) {
-            // As the whole fit's `step`: not applied, recorded.
-            self.iteration += 1;
-            self.losses.push(loss);
-            self.objective.push(loss + tv);
-            return Ok(TileApply {
-                iteration: it,
-                norm,
-                loss,
-                coarse: Vec::new(),
-                skip: true,
-            });
-        }
+        // As the whole fit's `step`: an outlying step is not applied, only recorded.
+        let skip = is_outlier_step(loss, &self.losses, opts.outlier_loss_ratio);
+        let coarse = if skip {
+            Vec::new()
+        } else {
+            self.step_globals(partials, norm, opts, it)?
+        };
+        self.iteration += 1;
+        self.losses.push(loss);
+        self.objective.push(loss + tv);
+        Ok(TileApply {
+            iteration: it,
+            norm,
+            loss,
+            coarse,
+            skip,
+        })
+    }
+
+    /// Step `it` of the globals and the coarse level from the tiles' partials; the coarse
+    /// level's offsets for the tiles.
+    fn step_globals(
+        &mut self,
+        partials: &[TilePartial],
+        norm: f64,
+        opts: &LayeredFitOptions,
+        it: usize,
+    ) -> Result<Vec<(u32, [f64; 12])>, FitError> {
         let mut glob = [0.0; 5];
         for p in partials {
             for (a, b) in glob.iter_mut().zip(p.glob) {
@@ -481,16 +505,7 @@ impl TileCoordinator {
             opts,
             it,
         );
-        self.iteration += 1;
-        self.losses.push(loss);
-        self.objective.push(loss + tv);
-        Ok(TileApply {
-            iteration: it,
-            norm,
-            loss,
-            coarse,
-            skip: false,
-        })
+        Ok(coarse)
     }
 
     /// The coarse level's step from the tiles' block sums (`[]` when it is off): the

@@ -13,7 +13,8 @@
 //! textures eliminated — by Adam in log space; by the envelope theorem the profile loss's
 //! gradient is the partial derivative at the eliminated optimum, computed with dual
 //! numbers through the model (including its `E_ss`/`E_spec` tables). The weights of the
-//! chosen [`LossKind`] are recomputed from the current prediction (IRLS).
+//! chosen [`LossKind`] are recomputed from the current prediction and the photo (IRLS,
+//! [`LossKind::irls_weight`]).
 
 use super::adam::Adam;
 use super::loss::{median_radiance, LossKind};
@@ -146,9 +147,18 @@ fn solve(
     (x, seen)
 }
 
-/// The loss weights of a texel's observations for predictions `pred`.
-fn weights_for(loss: LossKind, pred: impl Iterator<Item = [f64; 3]>, scale: f64) -> Vec<[f64; 3]> {
-    pred.map(|p| p.map(|v| loss.weight(v, scale))).collect()
+/// The loss weights of a texel's observations for predictions `pred`
+/// ([`LossKind::irls_weight`] against each observation's photo).
+fn weights_for(
+    loss: LossKind,
+    obs: &[Obs],
+    pred: impl Iterator<Item = [f64; 3]>,
+    scale: f64,
+) -> Vec<[f64; 3]> {
+    obs.iter()
+        .zip(pred)
+        .map(|(o, p)| [0, 1, 2].map(|c| loss.irls_weight(p[c], f64::from(o.radiance[c]), scale)))
+        .collect()
 }
 
 /// One texel at the current globals: its albedos, weighted loss, `Σ w obs²` and the loss's
@@ -171,10 +181,15 @@ fn texel_step(
             .collect()
     };
     // IRLS: weights from the photo, then twice from the prediction.
-    let mut w = weights_for(loss, obs.iter().map(|o| o.radiance.map(f64::from)), scale);
+    let mut w = weights_for(
+        loss,
+        obs,
+        obs.iter().map(|o| o.radiance.map(f64::from)),
+        scale,
+    );
     let (mut x, mut seen) = solve(obs, &coef, &w);
     for _ in 0..2 {
-        w = weights_for(loss, predict(x).into_iter(), scale);
+        w = weights_for(loss, obs, predict(x).into_iter(), scale);
         (x, seen) = solve(obs, &coef, &w);
     }
     let mut out = TexelOut {

@@ -6,8 +6,13 @@
 //! - [`LossKind::L2`]: `w = 1`. Bright views (specular highlights, straight-through
 //!   transmission) dominate.
 //! - [`LossKind::ToneMapped`]: ℓ2 on tone-mapped values `T(x) = x / (x + s)` (Reinhard,
-//!   `s` the median observed radiance); to first order `(T(pred) − T(obs))² ≈
-//!   T'(pred)² (pred − obs)²`, so `w = T'(pred)² = s² / (pred + s)⁴`.
+//!   `s` the median observed radiance). Against a photo `y` the weight is the one whose
+//!   held-constant gradient is the tone-mapped loss's own ([`LossKind::irls_weight`]):
+//!   `∂(T(p) − T(y))²/∂p = 2 T'(p) (T(p) − T(y)) = 2 w (p − y)` with
+//!   `w = T'(p) · (T(p) − T(y)) / (p − y) = s² / ((p + s)³ (y + s))`. At the solution
+//!   (`p = y`) it is the Gauss–Newton weight `T'(p)² = s² / (p + s)⁴`
+//!   ([`LossKind::weight`]); away from it the first-order weight `T'(p)²` would
+//!   understate the gradient of a too-bright prediction by `(y + s) / (p + s)`.
 //! - [`LossKind::VarianceWeighted`] (the paper's choice): each residual weighted by the
 //!   inverse of the rendered value's Monte Carlo variance. For a Monte Carlo estimate the
 //!   variance is that of the estimator (the layered phase measures it); for the basic
@@ -76,6 +81,24 @@ impl LossKind {
         }
     }
 
+    /// The weight of the residual of an exact prediction `pred` against the photo value
+    /// `photo` such that, held constant, `w · (pred − photo)²` has the loss's gradient at
+    /// `pred` (iteratively reweighted least squares converges to the loss's own
+    /// stationary points). For [`LossKind::ToneMapped`] that is
+    /// `T'(p) (T(p) − T(y)) / (p − y) = s² / ((p + s)³ (y + s))` (module doc); plain ℓ2's
+    /// is 1, and the variance-weighted loss's is its definition's, the inverse variance
+    /// at the prediction held constant ([`LossKind::weight`]).
+    pub fn irls_weight(self, pred: f64, photo: f64, scale: f64) -> f64 {
+        match self {
+            LossKind::ToneMapped => {
+                let s = scale.max(1e-12);
+                let (p, y) = (pred.max(0.0), photo.max(0.0));
+                s * s / ((p + s).powi(3) * (y + s))
+            }
+            LossKind::L2 | LossKind::VarianceWeighted => self.weight(pred, scale),
+        }
+    }
+
     /// The weight of a residual whose prediction `pred` is a Monte Carlo estimate of
     /// variance `variance`, against the photo value `photo`. For
     /// [`LossKind::VarianceWeighted`] the variance is taken at the photo's level,
@@ -83,7 +106,7 @@ impl LossKind {
     /// value squared), plus a relative floor `(1e-2 · photo)²` and the absolute floor;
     /// predictions and photos below the absolute floor (`ABSOLUTE_FLOOR · scale`) count as
     /// the floor, so a black prediction cannot inflate the variance. The other losses
-    /// ignore the variance ([`LossKind::weight`]).
+    /// ignore the variance ([`LossKind::irls_weight`]).
     pub fn weight_at_photo(self, pred: f64, variance: f64, photo: f64, scale: f64) -> f64 {
         match self {
             LossKind::VarianceWeighted => {
@@ -92,7 +115,7 @@ impl LossKind {
                 let var = (variance * (y / p).powi(2)).max(0.0) + (1e-2 * y).powi(2);
                 1.0 / (var + floor * floor)
             }
-            _ => self.weight(pred, scale),
+            _ => self.irls_weight(pred, photo, scale),
         }
     }
 }
@@ -215,6 +238,33 @@ mod tests {
         assert!((t - (1.0f64 / 8.0).powi(2)).abs() < 1e-12);
     }
     #[test]
+    fn the_tone_mapped_weight_gives_the_tone_mapped_losss_gradient() {
+        let s = 0.7;
+        let tm = |x: f64| x / (x + s);
+        let k = LossKind::ToneMapped;
+        for (p, y) in [(0.3, 0.3), (0.1, 0.9), (0.9, 0.1), (12.0, 0.5), (0.05, 2.0)] {
+            let loss = |q: f64| (tm(q) - tm(y)).powi(2);
+            let h = 1e-6;
+            let fd = (loss(p + h) - loss(p - h)) / (2.0 * h);
+            let irls = 2.0 * k.irls_weight(p, y, s) * (p - y);
+            assert!(
+                (fd - irls).abs() <= 1e-6 * fd.abs() + 1e-9,
+                "p {p}, y {y}: loss gradient {fd} against the weight's {irls}"
+            );
+        }
+        // At the solution it is the Gauss–Newton weight `T'(p)²`, which would give a
+        // prediction 24× too bright only (y + s)/(p + s) ≈ 0.094 of the loss's gradient.
+        assert!((k.irls_weight(0.3, 0.3, s) - k.weight(0.3, s)).abs() < 1e-15);
+        let (p, y) = (12.0, 0.5);
+        let ratio = k.weight(p, s) / k.irls_weight(p, y, s);
+        assert!((ratio - (y + s) / (p + s)).abs() < 1e-12);
+        // Plain ℓ2 and the variance-weighted loss keep their prediction-only weights.
+        for k in [LossKind::L2, LossKind::VarianceWeighted] {
+            assert_eq!(k.irls_weight(3.0, 1.0, 1.0), k.weight(3.0, 1.0));
+        }
+    }
+
+    #[test]
     fn the_variance_at_the_photos_level_does_not_let_a_spike_discount_itself() {
         let vw = LossKind::VarianceWeighted;
         // Inverse of the variance plus the relative and absolute floors, at `y`.
@@ -229,7 +279,10 @@ mod tests {
         assert!(at_y > 10.0 * inverse(16.0 * var, 4.0 * p));
         // The other losses ignore the variance.
         for k in [LossKind::L2, LossKind::ToneMapped] {
-            assert_eq!(k.weight_at_photo(3.0, 1.0, 1.0, 1.0), k.weight(3.0, 1.0));
+            assert_eq!(
+                k.weight_at_photo(3.0, 1.0, 1.0, 1.0),
+                k.irls_weight(3.0, 1.0, 1.0)
+            );
         }
         // A black prediction or photo stays finite.
         assert!(vw.weight_at_photo(0.0, 0.0, 1.0, 1.0).is_finite());

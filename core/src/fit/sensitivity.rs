@@ -330,9 +330,18 @@ pub fn sensitivity_layered(
                     j[12 + gi] = f.d[q];
                 }
                 let y = f64::from(o.radiance[c]);
+                // `H = Jᵀ W J` takes the Gauss–Newton weight at the solution
+                // ([`LossKind::weight`]; the fit's `irls_weight` is that at `pred = y`),
+                // the variance-weighted loss's at the photo's level as the fit takes it.
+                let w = match loss {
+                    LossKind::VarianceWeighted => {
+                        loss.weight_at_photo(pred, var1 / fit_samples, y, scale)
+                    }
+                    LossKind::L2 | LossKind::ToneMapped => loss.weight(pred, scale),
+                };
                 out.push(Row {
                     capture: o.capture,
-                    w: loss.weight_at_photo(pred, var1 / fit_samples, y, scale),
+                    w,
                     y,
                     j,
                 });

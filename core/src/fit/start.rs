@@ -3,7 +3,7 @@
 //!
 //! **Why.** Both balanced losses of the layered phase weight an observation by its own
 //! *prediction* — the variance-weighted ℓ2 by `1/Var p̂`, the tone-mapped by
-//! `s²/(p+s)⁴` (`loss`). A start that predicts sharp spikes where the photos have none
+//! `s²/((p+s)³(y+s))` (`loss`). A start that predicts sharp spikes where the photos have none
 //! (a far too small roughness: a near-specular lobe, high in value and variance) gives
 //! those observations almost no weight, so the fit does not see its worst mistakes and
 //! can sharpen the lobe further. This happens when the basic model's globals are poor on
@@ -13,8 +13,9 @@
 //! the same phase converges to 0.49 (`BENCHMARKS.md`, "Why the layered phase keeps the
 //! bad α_back"). (That was measured before the variance-weighted loss took the variance
 //! at the photo's level, `loss::LossKind::weight_at_photo`, which no longer lets a spike
-//! discount itself; the tone-mapped loss still does, and a start of spikes is still a
-//! worse start.)
+//! discount itself; the tone-mapped loss still does, its weight being its own gradient's
+//! and falling as `1/p³` — the tone-mapped values saturate — and a start of spikes is
+//! still a worse start.)
 //!
 //! **The rule.** For each candidate globals (the basic fit's own first), the basic
 //! albedos are re-solved in closed form at those globals (the model is linear in them),

@@ -74,3 +74,84 @@ fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
         "missing.laminamat",
     );
 }
+
+#[test]
+fn sensitivity_of_a_small_layered_bundle_takes_its_monte_carlo_effort() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
+    ok(&[
+        "simulate",
+        "--material",
+        "example:leaf",
+        "--model",
+        "layered",
+        "--rig",
+        "paper",
+        "--resolution",
+        "204x170",
+        "--texture-resolution",
+        "24",
+        "--spp",
+        "1",
+        "--holdout",
+        "f3",
+        "--out",
+        &d("leaf.lamina"),
+        "--truth",
+        &d("truth.laminamat"),
+    ]);
+    let run = |weight_samples: &str, out: &str| {
+        ok(&[
+            "sensitivity",
+            &d("leaf.lamina"),
+            &d("truth.laminamat"),
+            "--out",
+            &d(out),
+            "--samples",
+            "8",
+            "--weight-samples",
+            weight_samples,
+            "--max-texels",
+            "40",
+        ]);
+        let rec: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(dir.path().join(out).join("sensitivity.json")).unwrap(),
+        )
+        .unwrap();
+        rec
+    };
+    let a = run("4", "a");
+    let b = run("32", "b");
+    for rec in [&a, &b] {
+        let losses = rec["losses"].as_array().unwrap();
+        assert_eq!(losses.len(), 3);
+        for l in losses {
+            for row in l["values"].as_array().unwrap() {
+                let row = row.as_array().unwrap();
+                assert_eq!(row.len(), 9, "four textures and five globals");
+                assert!(
+                    row.iter()
+                        .all(|v| v.as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)),
+                    "{row:?}"
+                );
+            }
+        }
+    }
+    // The flag reaches the variance-weighted loss's weights (the same seed otherwise: an
+    // ignored flag would repeat the run to the bit).
+    assert_eq!(a["losses"][2]["loss"], "variance_weighted");
+    assert_ne!(a["losses"][2]["values"], b["losses"][2]["values"]);
+
+    fails_with_one_line(
+        &[
+            "sensitivity",
+            &d("leaf.lamina"),
+            &d("truth.laminamat"),
+            "--out",
+            &d("x"),
+            "--weight-samples",
+            "1",
+        ],
+        "--weight-samples must be at least 2",
+    );
+}

@@ -32,6 +32,10 @@ pub struct Args {
     /// Layered model: Monte Carlo paths per observation and channel for the Jacobian.
     #[arg(long, default_value_t = 32)]
     pub samples: u32,
+    /// Layered model: Monte Carlo paths per observation and channel that measure the
+    /// variance behind the variance-weighted loss's weights.
+    #[arg(long, default_value_t = 8)]
+    pub weight_samples: u32,
     /// Layered model: at most this many texels (spread over the texture) enter.
     #[arg(long, default_value_t = 400)]
     pub max_texels: usize,
@@ -40,6 +44,15 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    if args.weight_samples < 2 {
+        bail!(
+            "--weight-samples must be at least 2 (a variance needs two paths), not {}",
+            args.weight_samples
+        );
+    }
     let bundle = io::read_bundle_path(&args.bundle)
         .with_context(|| format!("bundle {}", args.bundle.display()))?;
     let m = io::read_material_path(&args.material)
@@ -80,6 +93,7 @@ pub fn run(args: Args) -> Result<()> {
                 let fit = pipeline::layered_fit_of(&m, &obs).map_err(|e| anyhow::anyhow!("{e}"))?;
                 let opts = SensitivityOptions {
                     samples: args.samples,
+                    weight_samples: args.weight_samples,
                     max_texels: args.max_texels,
                     seed: args.seed,
                     ..Default::default()

@@ -238,7 +238,7 @@ mod tests {
         assert!((t - (1.0f64 / 8.0).powi(2)).abs() < 1e-12);
     }
     #[test]
-    fn the_tone_mapped_weight_gives_the_tone_mapped_losss_gradient() {
+    fn the_tone_mapped_weight_gives_the_tone_mapped_loss_gradient() {
         let s = 0.7;
         let tm = |x: f64| x / (x + s);
         let k = LossKind::ToneMapped;

@@ -58,7 +58,7 @@ fn phase_names(fit: &serde_json::Value) -> Vec<&str> {
 fn fit_a_small_basic_bundle_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    simulate_small_leaf(dir.path(), "4", "f3,b1");
+    simulate_small_leaf(dir.path(), "basic", "4", "f3,b1");
     let mut owned = small_fit_args(dir.path(), "basic", "geometry=30,basic=15");
     owned.extend(["--truth".to_string(), d("truth.laminamat")]);
     fit_stderr(&owned);
@@ -188,7 +188,7 @@ fn fit_a_small_basic_bundle_and_resume() {
 fn fit_a_small_bundle_through_the_layered_phase_records_its_start() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    simulate_small_leaf(dir.path(), "4", "f3");
+    simulate_small_leaf(dir.path(), "basic", "4", "f3");
     let owned = small_fit_args(dir.path(), "layered", "geometry=30,basic=15,layered=4");
     let err = fit_stderr(&owned);
     assert!(err.contains("(chosen)"), "{err}");

@@ -1,49 +1,30 @@
-//! `lamina sensitivity` on a small simulated bundle and its ground truth: a table per loss,
-//! `sensitivity.json` with finite, positive sensitivities for every capture and parameter,
-//! the figure, and one line for bad input.
+//! `lamina sensitivity` on small simulated bundles and their ground truths: a table per
+//! loss, `sensitivity.json` with finite, positive sensitivities for every capture and
+//! parameter, the figure, the layered model's Monte Carlo effort, and one line for bad
+//! input.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 
 use common::{fails_with_one_line, ok, simulate_small_leaf};
+use std::path::Path;
 
-#[test]
-fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    simulate_small_leaf(dir.path(), "1", "f3");
-    let out = ok(&[
-        "sensitivity",
-        &d("leaf.lamina"),
-        &d("truth.laminamat"),
-        "--out",
-        &d("sens"),
-    ]);
-    let table = String::from_utf8_lossy(&out.stdout);
-    for loss in ["l2", "tone_mapped", "variance_weighted"] {
-        assert!(table.contains(&format!("loss {loss}")), "{table}");
-    }
+/// `dir/out/sensitivity.json`, after checking that it holds the three losses, each with a
+/// row of `groups` finite, non-negative sensitivities per capture and imbalances ≥ 1.
+fn sensitivities(dir: &Path, out: &str, groups: usize) -> serde_json::Value {
     let rec: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.path().join("sens/sensitivity.json")).unwrap())
+        serde_json::from_slice(&std::fs::read(dir.join(out).join("sensitivity.json")).unwrap())
             .unwrap();
-    let captures = rec["captures"].as_array().unwrap();
-    // The held-out light's captures never enter.
-    assert!(!captures.is_empty());
-    assert!(
-        captures
-            .iter()
-            .all(|c| !c.as_str().unwrap().ends_with("_f3")),
-        "{captures:?}"
-    );
+    let captures = rec["captures"].as_array().unwrap().len();
     let losses = rec["losses"].as_array().unwrap();
     assert_eq!(losses.len(), 3);
     for l in losses {
         let values = l["values"].as_array().unwrap();
-        assert_eq!(values.len(), captures.len());
+        assert_eq!(values.len(), captures);
         for row in values {
             let row = row.as_array().unwrap();
-            assert_eq!(row.len(), 6, "three textures and three globals");
+            assert_eq!(row.len(), groups);
             assert!(
                 row.iter()
                     .all(|v| v.as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)),
@@ -56,6 +37,36 @@ fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
             .iter()
             .all(|v| v.as_f64().unwrap() >= 1.0));
     }
+    rec
+}
+
+#[test]
+fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
+    simulate_small_leaf(dir.path(), "basic", "1", "f3");
+    let out = ok(&[
+        "sensitivity",
+        &d("leaf.lamina"),
+        &d("truth.laminamat"),
+        "--out",
+        &d("sens"),
+    ]);
+    let table = String::from_utf8_lossy(&out.stdout);
+    for loss in ["l2", "tone_mapped", "variance_weighted"] {
+        assert!(table.contains(&format!("loss {loss}")), "{table}");
+    }
+    // Three textures and three globals.
+    let rec = sensitivities(dir.path(), "sens", 6);
+    let captures = rec["captures"].as_array().unwrap();
+    // The held-out light's captures never enter.
+    assert!(!captures.is_empty());
+    assert!(
+        captures
+            .iter()
+            .all(|c| !c.as_str().unwrap().ends_with("_f3")),
+        "{captures:?}"
+    );
     let svg = std::fs::read_to_string(dir.path().join("sens/sensitivity.svg")).unwrap();
     assert!(
         svg.starts_with("<svg") && svg.contains("variance_weighted"),
@@ -79,27 +90,7 @@ fn sensitivity_of_a_small_basic_bundle_under_the_three_losses() {
 fn sensitivity_of_a_small_layered_bundle_takes_its_monte_carlo_effort() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).to_string_lossy().into_owned();
-    ok(&[
-        "simulate",
-        "--material",
-        "example:leaf",
-        "--model",
-        "layered",
-        "--rig",
-        "paper",
-        "--resolution",
-        "204x170",
-        "--texture-resolution",
-        "24",
-        "--spp",
-        "1",
-        "--holdout",
-        "f3",
-        "--out",
-        &d("leaf.lamina"),
-        "--truth",
-        &d("truth.laminamat"),
-    ]);
+    simulate_small_leaf(dir.path(), "layered", "1", "f3");
     let run = |weight_samples: &str, out: &str| {
         ok(&[
             "sensitivity",
@@ -114,29 +105,11 @@ fn sensitivity_of_a_small_layered_bundle_takes_its_monte_carlo_effort() {
             "--max-texels",
             "40",
         ]);
-        let rec: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(dir.path().join(out).join("sensitivity.json")).unwrap(),
-        )
-        .unwrap();
-        rec
+        // Four textures and five globals.
+        sensitivities(dir.path(), out, 9)
     };
     let a = run("4", "a");
     let b = run("32", "b");
-    for rec in [&a, &b] {
-        let losses = rec["losses"].as_array().unwrap();
-        assert_eq!(losses.len(), 3);
-        for l in losses {
-            for row in l["values"].as_array().unwrap() {
-                let row = row.as_array().unwrap();
-                assert_eq!(row.len(), 9, "four textures and five globals");
-                assert!(
-                    row.iter()
-                        .all(|v| v.as_f64().is_some_and(|v| v.is_finite() && v >= 0.0)),
-                    "{row:?}"
-                );
-            }
-        }
-    }
     // The flag reaches the variance-weighted loss's weights (the same seed otherwise: an
     // ignored flag would repeat the run to the bit).
     assert_eq!(a["losses"][2]["loss"], "variance_weighted");

@@ -37,17 +37,17 @@ pub fn fails_with_one_line(args: &[&str], expect: &str) -> String {
     lines[0].to_string()
 }
 
-/// `lamina simulate` of `example:leaf` (basic model, paper rig at 204×170, 24 texels) at
-/// `spp` samples per pixel with `holdout` held out, into `dir`: `leaf.lamina` and its
-/// truth `truth.laminamat`.
-pub fn simulate_small_leaf(dir: &Path, spp: &str, holdout: &str) {
+/// `lamina simulate` of `example:leaf` (`model` `basic` or `layered`, paper rig at
+/// 204×170, 24 texels) at `spp` samples per pixel with `holdout` held out, into `dir`:
+/// `leaf.lamina` and its truth `truth.laminamat`.
+pub fn simulate_small_leaf(dir: &Path, model: &str, spp: &str, holdout: &str) {
     let d = |name: &str| dir.join(name).to_string_lossy().into_owned();
     ok(&[
         "simulate",
         "--material",
         "example:leaf",
         "--model",
-        "basic",
+        model,
         "--rig",
         "paper",
         "--resolution",

@@ -68,6 +68,9 @@ impl Sensitivity {
     }
 }
 
+/// Mixed into the seed of the variance-weighted weights' paths ([`sensitivity_layered`]).
+const WEIGHT_STREAM: u64 = 0x7765_6967_6874;
+
 /// Settings of [`sensitivity_layered`].
 #[derive(Clone, Copy, Debug)]
 pub struct SensitivityOptions {
@@ -289,6 +292,9 @@ pub fn sensitivity_layered(
         let t: &TexelParams = &fit.texels[k];
         let p = layered_params(t, &fit.globals);
         let mut rng = Sampler::new(opts.seed, k as u64);
+        // The weights' paths draw from a stream of their own, so that `weight_samples`
+        // changes the weights alone and not which paths the Jacobian gets.
+        let mut weight_rng = Sampler::new(opts.seed ^ WEIGHT_STREAM, k as u64);
         // Each quarter of the texel (`obs`) gets an equal share of the paths; the
         // prediction is the mean over quarters of `F · E`.
         let per_quarter = opts.samples.div_ceil(FRAMES as u32);
@@ -310,9 +316,14 @@ pub fn sensitivity_layered(
                     }
                     f += acc * (e * FRAME_WEIGHT / f64::from(per_quarter));
                     for _ in 0..weight_per_quarter {
-                        let v =
-                            walk::sample(&slab0, &slab0, wi, Query::Point { wo }, cfg, &mut rng)[0]
-                                * e;
+                        let v = walk::sample(
+                            &slab0,
+                            &slab0,
+                            wi,
+                            Query::Point { wo },
+                            cfg,
+                            &mut weight_rng,
+                        )[0] * e;
                         s1 += v;
                         s2 += v * v;
                     }
@@ -504,5 +515,32 @@ mod tests {
             ..fit
         };
         assert!(sensitivity_layered(&o, &bad, LossKind::L2, &opts).is_err());
+    }
+
+    #[test]
+    fn the_weights_paths_do_not_move_the_other_losses() {
+        // ℓ2 and the tone-mapped loss take their weights from the prediction alone, so the
+        // paths that measure the variance-weighted loss's weights must not change theirs;
+        // the variance-weighted loss's own figures do change.
+        let (o, truth, globals) = crate::fit::layered::tests::synthetic(16, 32);
+        let fit = LayeredFit {
+            globals,
+            texels: truth,
+            losses: vec![],
+        };
+        let run = |loss, weight_samples| {
+            let opts = SensitivityOptions {
+                samples: 8,
+                weight_samples,
+                max_texels: 16,
+                ..Default::default()
+            };
+            sensitivity_layered(&o, &fit, loss, &opts).unwrap().values
+        };
+        for loss in [LossKind::L2, LossKind::ToneMapped] {
+            assert_eq!(run(loss, 4), run(loss, 16), "{}", loss.name());
+        }
+        let vw = LossKind::VarianceWeighted;
+        assert_ne!(run(vw, 4), run(vw, 16));
     }
 }

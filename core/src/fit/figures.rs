@@ -74,6 +74,8 @@ fn run(
     }
     let g = state.globals();
     eprintln!("{name}: final globals {g:?}");
+    // Steps the outlier rule did not apply (`LayeredFitOptions::outlier_loss_ratio`).
+    eprintln!("{name}: steps not applied {:?}", state.skipped);
     Run {
         name: name.to_string(),
         rows,

@@ -110,8 +110,9 @@
 //! 11.31 % and doubled the leaf's (6.40 → 13.33 %), whose veins are real texel-scale
 //! structure and whose loss sits 11× lower; in units of the loss level, weight 1 took the
 //! paper to 10.14 % and the leaf to 8.07 %; weight 0.3, the default, took the paper to
-//! 12.90 % (thicknesses 19.95 / 20.9 → 13.85 / 17.04 %) and the leaf's two seeds from 6.40
-//! and 6.49 % to 6.34 and 6.32 %, the last with one step skipped as an outlier (below).
+//! 12.90 % (thicknesses 19.95 / 20.9 → 13.85 / 17.04 %; its second seed 15.66 → 11.39 %,
+//! 21.52 / 22.12 → 17.90 / 18.64 %) and the leaf's two seeds from 6.40 and 6.49 % to 6.34
+//! and 6.32 %, the last with one step skipped as an outlier (below).
 //!
 //! ## Outlying steps
 //! Each step's gradient comes from a few paths per observation, and its estimate is

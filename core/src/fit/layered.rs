@@ -147,7 +147,16 @@
 //! (`BENCHMARKS.md`, "A coarse level for the textures"), 16-texel blocks at rate 0.05
 //! bring albedo_front from 13.6 to 7.8 % and the held-out error against the truth from
 //! 8.5 to 6.7 %, with the globals nearer the truth; the level costs one pass over the texels per step,
-//! nothing beside their paths. A tiled fit
+//! nothing beside their paths. A block moves both layers' log thickness by one offset
+//! per channel (its gradient the sum of the two layers'), unless `coarse_split`: the
+//! photos hardly pin the layers' ratio (above), so a block's gradient along it is mostly
+//! noise, which Adam's normalised steps turn into full-rate moves of the whole block. Free
+//! to move it, the blocks left the 256-spp paper's ratio wrong block by block (the log
+//! ratio's error 0.23 rms between 16-texel blocks against 0.11 within them); tied, 0.04
+//! between and 0.09 within, and its thicknesses 17.0 / 16.0 → 11.9 / 14.5 %, at a
+//! held-out error against the truth 0.34 point higher (the leaf: albedo_front 5.99 →
+//! 5.18 %, thicknesses 0.3–0.9 point and held-out 0.13 point worse; `BENCHMARKS.md`,
+//! "The coarse level's blocks and the layers' ratio"). A tiled fit
 //! ([`tiles`]) sums the blocks' gradients over the tiles in the coordinator, which steps
 //! the blocks, so it takes the whole fit's steps.
 //!
@@ -242,6 +251,12 @@ pub struct LayeredFitOptions {
     /// always has a step). Absent from older settings: 0.
     #[serde(default)]
     pub pooled_hold: f64,
+    /// Whether the coarse level's blocks may change the layers' thickness ratio. Off (the
+    /// default), a block moves both layers' log thickness by one offset per channel, and
+    /// the ratio is left to the texels and the split prior (module doc, "A coarse
+    /// level"). Absent from older settings: the default.
+    #[serde(default)]
+    pub coarse_split: bool,
 }
 
 impl Default for LayeredFitOptions {
@@ -268,6 +283,7 @@ impl Default for LayeredFitOptions {
             coarse_block: 16,
             lr_coarse: 0.05,
             pooled_hold: 0.7,
+            coarse_split: false,
         }
     }
 }
@@ -1298,7 +1314,19 @@ fn coarse_offsets(
         _ => adam.insert(Adam::new(n, opts.lr_coarse)),
     };
     adam.learning_rate = opts.lr_coarse * pooled_decay(opts, it);
-    let flat: Vec<f64> = g.iter().flatten().copied().collect();
+    let mut flat: Vec<f64> = g.iter().flatten().copied().collect();
+    if !opts.coarse_split {
+        // One offset per channel for both layers' log thickness: its gradient is the sum
+        // of the two, given to both coordinates, whose Adam states (zero at the start,
+        // then the same gradients) and so whose steps stay equal.
+        for b in flat.chunks_exact_mut(12) {
+            for c in 0..3 {
+                let tied = b[6 + c] + b[9 + c];
+                b[6 + c] = tied;
+                b[9 + c] = tied;
+            }
+        }
+    }
     let mut offset = vec![0.0; n];
     adam.step(&mut offset, &flat);
     offset
@@ -2029,6 +2057,15 @@ pub(crate) mod tests {
 
     #[test]
     fn the_coarse_level_moves_each_block_together_down_its_summed_gradient() {
+        // Free to change the layers' ratio, each block's 12 coordinates follow their own
+        // summed gradients; tied (the default), both layers' log thicknesses follow the
+        // sum of their two gradients, by the same offset.
+        for coarse_split in [true, false] {
+            coarse_level_step(coarse_split);
+        }
+    }
+
+    fn coarse_level_step(coarse_split: bool) {
         // tiny()'s 3 × 2 grid in 2 × 2 blocks: texels 0, 1, 3 in block 0 (4 is not
         // observed), 2 and 5 in block 1. The texels' own rates are 0, so only the coarse
         // level moves them.
@@ -2041,6 +2078,7 @@ pub(crate) mod tests {
             fit_globals: false,
             coarse_block: 2,
             lr_coarse: 0.05,
+            coarse_split,
             ..Default::default()
         };
         let grid = CoarseGrid::new(&o, 2);
@@ -2064,9 +2102,21 @@ pub(crate) mod tests {
                 state.theta_thickness[6 * k + q - 6] - before.1[6 * k + q - 6]
             }
         };
+        // The gradient each coordinate's Adam sees.
+        let seen = |b: usize, q: usize| match (coarse_split, q) {
+            (false, 6..=11) => sums[b][6 + (q - 6) % 3] + sums[b][9 + (q - 6) % 3],
+            _ => sums[b][q],
+        };
         let mut full = 0;
         for (k, &b) in block_of.iter().enumerate() {
-            for (q, &g) in sums[b].iter().enumerate() {
+            if !coarse_split {
+                for c in 0..3 {
+                    let apart = (delta(k, 6 + c) - delta(k, 9 + c)).abs();
+                    assert!(apart < 1e-12, "texel {k}: the ratio moved by {apart}");
+                }
+            }
+            for q in 0..12 {
+                let g = seen(b, q);
                 // Adam's first step is the rate times g / (|g| + ε): the gradient's sign,
                 // at the full rate where |g| ≫ ε.
                 let d = delta(k, q);

@@ -298,7 +298,13 @@ pub fn sensitivity_layered(
         // Each quarter of the texel (`obs`) gets an equal share of the paths; the
         // prediction is the mean over quarters of `F · E`.
         let per_quarter = opts.samples.div_ceil(FRAMES as u32);
-        let weight_per_quarter = opts.weight_samples.div_ceil(FRAMES as u32).max(1);
+        // Only the variance-weighted loss's weights need the variance; the other losses'
+        // come from the prediction, so their runs draw no weight paths (a stream of its
+        // own: the Jacobian's paths are the same either way).
+        let weight_per_quarter = match loss {
+            LossKind::VarianceWeighted => opts.weight_samples.div_ceil(FRAMES as u32).max(1),
+            LossKind::L2 | LossKind::ToneMapped => 0,
+        };
         for o in obs.of(k) {
             for c in 0..3 {
                 let ch = p.channel(c);
@@ -328,8 +334,6 @@ pub fn sensitivity_layered(
                         s2 += v * v;
                     }
                 }
-                let nf = f64::from(weight_per_quarter * FRAMES as u32);
-                let var1 = ((s2 - s1 * s1 / nf) / (nf - 1.0)).max(0.0);
                 let pred = f.v;
                 // Parameters: 4 textures × RGB (index 3·texture + channel), then the
                 // globals in LayeredGlobals order.
@@ -346,6 +350,8 @@ pub fn sensitivity_layered(
                 // the variance-weighted loss's at the photo's level as the fit takes it.
                 let w = match loss {
                     LossKind::VarianceWeighted => {
+                        let nf = f64::from(weight_per_quarter * FRAMES as u32);
+                        let var1 = ((s2 - s1 * s1 / nf) / (nf - 1.0)).max(0.0);
                         loss.weight_at_photo(pred, var1 / fit_samples, y, scale)
                     }
                     LossKind::L2 | LossKind::ToneMapped => loss.weight(pred, scale),

@@ -101,6 +101,19 @@ fn fit_a_small_basic_bundle_and_resume() {
     );
     assert_eq!(fit["truth_holdout"]["holdout"].as_array().unwrap().len(), 8);
     assert!(fit["losses"].as_array().unwrap().len() > 1);
+    // The textures against the truth: each one's error, its bias per channel and its
+    // error without that bias.
+    for name in ["diffuse_front", "diffuse_back", "transmission"] {
+        let t = &fit["truth"];
+        let e = t["texture_relative_rmse"][name].as_f64().unwrap();
+        let s = t["texture_relative_rmse_scale_removed"][name]
+            .as_f64()
+            .unwrap();
+        let bias = t["texture_channel_bias"][name].as_array().unwrap();
+        assert!(e > 0.0 && e < 0.5 && s.is_finite(), "{t}");
+        assert_eq!(bias.len(), 3, "{t}");
+        assert!(bias.iter().all(|b| b.as_f64().unwrap().abs() < 0.5), "{t}");
+    }
     let geo = &fit["phases"][0]["truth"];
     assert!(geo["mask_iou"].as_f64().unwrap() > 0.9, "{geo}");
     // The detail stage's rounds: each from the last kept shape, kept where it lowered

@@ -23,7 +23,7 @@ use lamina_core::fit::obs::{gather, GatherOptions, Observations};
 use lamina_core::fit::pipeline::{self, GeometryOptions};
 use lamina_core::fit::start::{choose_start, StartOptions};
 use lamina_core::fit::{metrics, pictures, FitError, Monitor};
-use lamina_core::image::FloatImage;
+use lamina_core::image::{FloatImage, RgbImage};
 use lamina_core::imageio;
 use lamina_core::layered::{Estimator, WalkConfig};
 use lamina_core::material::{Material, ModelKind};
@@ -780,6 +780,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(t) = &truth {
         if t.model == material.model {
             record["truth"] = texture_errors(&material, t);
+            print_texture_errors(&record["truth"]);
         }
     }
     if !truth_holdout.is_null() {
@@ -804,28 +805,30 @@ fn mean_of<E>(errors: &[E], f: fn(&E) -> f64) -> Option<f64> {
     (!errors.is_empty()).then(|| errors.iter().map(f).sum::<f64>() / errors.len() as f64)
 }
 
-/// Relative RMSE of each texture against a ground truth of the same model and size,
-/// inside the truth's mask.
+/// Each texture against a ground truth of the same model and size, inside both masks:
+/// its relative RMSE; per channel its relative bias `Σ (fit − truth) / Σ truth`; and its
+/// relative RMSE once each channel is divided by `1 + bias` — how much of the error a
+/// uniform scale per channel explains (a fit that slid along a valley of the globals, its
+/// texture compensating, misses by such a scale: `BENCHMARKS.md`, "The front albedo's
+/// error is a scale per channel").
 fn texture_errors(m: &Material, t: &Material) -> serde_json::Value {
     if (m.width, m.height) != (t.width, t.height) || m.model != t.model {
         return json!(null);
     }
-    let mut out = serde_json::Map::new();
+    let inside = |k: usize| t.mask.data[k] >= 128 && m.mask.data[k] >= 128;
+    let (mut out, mut bias, mut scaled) = (
+        serde_json::Map::new(),
+        serde_json::Map::new(),
+        serde_json::Map::new(),
+    );
     for name in m.model.texture_names() {
         let (Some(a), Some(b)) = (m.textures.get(*name), t.textures.get(*name)) else {
             continue;
         };
-        let (mut num, mut den) = (0.0f64, 0.0f64);
-        for k in 0..a.data.len() {
-            if t.mask.data[k] < 128 || m.mask.data[k] < 128 {
-                continue;
-            }
-            for c in 0..3 {
-                num += f64::from(a.data[k][c] - b.data[k][c]).powi(2);
-                den += f64::from(b.data[k][c]).powi(2);
-            }
-        }
-        out.insert((*name).to_string(), json!((num / den.max(1e-300)).sqrt()));
+        let e = texture_error(a, b, inside);
+        out.insert((*name).to_string(), json!(e.relative_rmse));
+        bias.insert((*name).to_string(), json!(e.channel_bias));
+        scaled.insert((*name).to_string(), json!(e.relative_rmse_scale_removed));
     }
     let mut g = serde_json::Map::new();
     for (k, v) in &m.globals {
@@ -833,7 +836,71 @@ fn texture_errors(m: &Material, t: &Material) -> serde_json::Value {
             g.insert(k.clone(), json!({"fit": v, "truth": tv}));
         }
     }
-    json!({"texture_relative_rmse": out, "globals": g})
+    json!({
+        "texture_relative_rmse": out,
+        "texture_channel_bias": bias,
+        "texture_relative_rmse_scale_removed": scaled,
+        "globals": g,
+    })
+}
+
+/// One texture against the truth's ([`texture_errors`]).
+#[derive(Debug, PartialEq)]
+struct TextureError {
+    relative_rmse: f64,
+    channel_bias: [f64; 3],
+    relative_rmse_scale_removed: f64,
+}
+
+fn texture_error(fit: &RgbImage, truth: &RgbImage, inside: impl Fn(usize) -> bool) -> TextureError {
+    let texels = || {
+        (0..fit.data.len().min(truth.data.len()))
+            .filter(|&k| inside(k))
+            .map(|k| (fit.data[k].map(f64::from), truth.data[k].map(f64::from)))
+    };
+    let (mut diff, mut sum) = ([0.0f64; 3], [0.0f64; 3]);
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for (x, y) in texels() {
+        for c in 0..3 {
+            diff[c] += x[c] - y[c];
+            sum[c] += y[c];
+            num += (x[c] - y[c]).powi(2);
+            den += y[c] * y[c];
+        }
+    }
+    let channel_bias: [f64; 3] =
+        std::array::from_fn(|c| if sum[c] > 0.0 { diff[c] / sum[c] } else { 0.0 });
+    let mut num_scaled = 0.0f64;
+    for (x, y) in texels() {
+        for c in 0..3 {
+            num_scaled += (x[c] / (1.0 + channel_bias[c]) - y[c]).powi(2);
+        }
+    }
+    let den = den.max(1e-300);
+    TextureError {
+        relative_rmse: (num / den).sqrt(),
+        channel_bias,
+        relative_rmse_scale_removed: (num_scaled / den).sqrt(),
+    }
+}
+
+/// One line per texture of [`texture_errors`]' record, for the terminal.
+fn print_texture_errors(record: &serde_json::Value) {
+    let Some(rmse) = record["texture_relative_rmse"].as_object() else {
+        return;
+    };
+    for (name, e) in rmse {
+        let pct = |v: &serde_json::Value| 100.0 * v.as_f64().unwrap_or(f64::NAN);
+        let bias = &record["texture_channel_bias"][name];
+        eprintln!(
+            "{name} against the truth: {:.2} %; per channel a bias of {:+.2} / {:+.2} / {:+.2} %, without which {:.2} %",
+            pct(e),
+            pct(&bias[0]),
+            pct(&bias[1]),
+            pct(&bias[2]),
+            pct(&record["texture_relative_rmse_scale_removed"][name]),
+        );
+    }
 }
 
 /// The loss curve of every phase (log scale), as an SVG.
@@ -897,6 +964,37 @@ fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A texture off by a scale per channel: its error is that scale's, all of it bias,
+    /// none left once the scale is removed; texels outside the mask do not count.
+    #[test]
+    fn a_texture_off_by_a_scale_per_channel_is_all_bias() {
+        let mut truth = RgbImage::new(4, 1);
+        let mut fit = RgbImage::new(4, 1);
+        let scale = [0.9, 1.0, 1.2];
+        for k in 0..3 {
+            truth.data[k] = [0.2 + 0.1 * k as f32, 0.5, 0.3 - 0.05 * k as f32];
+            fit.data[k] = std::array::from_fn(|c| truth.data[k][c] * scale[c] as f32);
+        }
+        // Outside: wildly off, ignored.
+        fit.data[3] = [9.0; 3];
+        let e = texture_error(&fit, &truth, |k| k < 3);
+        for (b, s) in e.channel_bias.iter().zip(scale) {
+            assert!((b - (s - 1.0)).abs() < 1e-6, "{e:?}");
+        }
+        assert!(e.relative_rmse_scale_removed < 1e-6, "{e:?}");
+        assert!(e.relative_rmse > 0.05, "{e:?}");
+        // A texel-scale error is no bias: it stays once the (zero) scale is removed.
+        let mut noisy = truth.clone();
+        noisy.data[0][0] += 0.02;
+        noisy.data[1][0] -= 0.02;
+        let n = texture_error(&noisy, &truth, |k| k < 3);
+        assert!(n.channel_bias[0].abs() < 1e-6, "{n:?}");
+        assert!(
+            (n.relative_rmse_scale_removed - n.relative_rmse).abs() < 1e-9,
+            "{n:?}"
+        );
+    }
 
     /// A phase whose loss moves by a few per cent still gets a readable axis: plotters'
     /// own log ticks give such a range no label at all.

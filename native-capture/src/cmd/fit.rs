@@ -845,7 +845,7 @@ fn texture_errors(m: &Material, t: &Material) -> serde_json::Value {
 }
 
 /// One texture against the truth's ([`texture_errors`]).
-#[derive(Debug, PartialEq)]
+#[derive(Debug)]
 struct TextureError {
     relative_rmse: f64,
     channel_bias: [f64; 3],

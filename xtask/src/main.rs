@@ -4,7 +4,7 @@
 //! - `cargo xtask www`: install what the page needs (wasm target, the pinned
 //!   `wasm-bindgen-cli`, the npm packages of `www/`), build the wasm module, bind it into
 //!   `www/pkg/` and shrink it with `wasm-opt` (npm `binaryen`: Debian's is too old and
-//!   silently breaks the module).
+//!   silently breaks the module); fails if the module gzipped is over its download budget.
 //! - `cargo xtask serve [--port N] [--no-build]`: `www`, then serve `www/` on 127.0.0.1
 //!   only and print the URL.
 
@@ -16,6 +16,10 @@ use std::process::Command;
 
 /// Must equal the workspace's `wasm-bindgen` pin (root Cargo.toml).
 const WASM_BINDGEN_VERSION: &str = "0.2.130";
+
+/// The page's wasm module, gzipped as a server sends it, may not exceed this
+/// (BENCHMARKS.md, "Browser viewer": the 2 MB target).
+const WASM_GZIP_BUDGET_BYTES: u64 = 2_000_000;
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -183,8 +187,34 @@ fn www() -> Result<()> {
         .arg(&bg)
         .arg("-o")
         .arg(&bg))?;
-    let size = std::fs::metadata(&bg).map(|m| m.len()).unwrap_or(0);
-    eprintln!("www/pkg/lamina_web_bg.wasm: {size} bytes");
+    let bytes = std::fs::read(&bg).with_context(|| format!("cannot read {}", bg.display()))?;
+    let gzipped = gzip_len(&bytes)?;
+    eprintln!(
+        "www/pkg/lamina_web_bg.wasm: {} bytes, {gzipped} bytes gzipped",
+        bytes.len()
+    );
+    within_budget(
+        "www/pkg/lamina_web_bg.wasm",
+        gzipped,
+        WASM_GZIP_BUDGET_BYTES,
+    )
+}
+
+/// The size of `bytes` gzipped at the best compression (about `gzip -9`).
+fn gzip_len(bytes: &[u8]) -> Result<u64> {
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    gz.write_all(bytes)?;
+    Ok(gz.finish()?.len() as u64)
+}
+
+/// An error naming the file and both sizes when `gzipped` is over `budget`.
+fn within_budget(name: &str, gzipped: u64, budget: u64) -> Result<()> {
+    if gzipped > budget {
+        bail!(
+            "{name} is {gzipped} bytes gzipped, over its download budget of {budget} bytes \
+             (BENCHMARKS.md, \"Browser viewer\"): trim the module before shipping it"
+        );
+    }
     Ok(())
 }
 
@@ -266,4 +296,38 @@ fn handle(dir: &Path, mut stream: TcpStream) -> Result<()> {
         stream.write_all(&body)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_budget_fails_only_over_it() {
+        assert!(within_budget("m.wasm", 2_000_000, 2_000_000).is_ok());
+        let err = within_budget("m.wasm", 2_000_001, 2_000_000)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("m.wasm") && err.contains("2000001") && err.contains("2000000"));
+    }
+
+    #[test]
+    fn gzip_len_is_the_length_of_a_gzip_stream_that_inflates_back() {
+        use std::io::Read;
+        let data: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
+        let n = gzip_len(&data).unwrap();
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(&data).unwrap();
+        let stream = gz.finish().unwrap();
+        assert_eq!(n, stream.len() as u64);
+        assert!(
+            n < data.len() as u64 / 10,
+            "a periodic input compresses well: {n}"
+        );
+        let mut back = Vec::new();
+        flate2::read::GzDecoder::new(&stream[..])
+            .read_to_end(&mut back)
+            .unwrap();
+        assert_eq!(back, data);
+    }
 }

@@ -187,24 +187,18 @@ fn www() -> Result<()> {
         .arg(&bg)
         .arg("-o")
         .arg(&bg))?;
+    let name = "www/pkg/lamina_web_bg.wasm";
     let bytes = std::fs::read(&bg).with_context(|| format!("cannot read {}", bg.display()))?;
-    let gzipped = gzip_len(&bytes)?;
-    eprintln!(
-        "www/pkg/lamina_web_bg.wasm: {} bytes, {gzipped} bytes gzipped",
-        bytes.len()
-    );
-    within_budget(
-        "www/pkg/lamina_web_bg.wasm",
-        gzipped,
-        WASM_GZIP_BUDGET_BYTES,
-    )
+    let gzipped = gzip(&bytes)?.len() as u64;
+    eprintln!("{name}: {} bytes, {gzipped} bytes gzipped", bytes.len());
+    within_budget(name, gzipped, WASM_GZIP_BUDGET_BYTES)
 }
 
-/// The size of `bytes` gzipped at the best compression (about `gzip -9`).
-fn gzip_len(bytes: &[u8]) -> Result<u64> {
+/// `bytes` gzipped at the best compression (about `gzip -9`).
+fn gzip(bytes: &[u8]) -> Result<Vec<u8>> {
     let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
     gz.write_all(bytes)?;
-    Ok(gz.finish()?.len() as u64)
+    Ok(gz.finish()?)
 }
 
 /// An error naming the file and both sizes when `gzipped` is over `budget`.
@@ -312,17 +306,14 @@ mod tests {
     }
 
     #[test]
-    fn gzip_len_is_the_length_of_a_gzip_stream_that_inflates_back() {
+    fn gzip_makes_a_gzip_stream_that_inflates_back() {
         use std::io::Read;
         let data: Vec<u8> = (0..100_000u32).map(|i| (i % 251) as u8).collect();
-        let n = gzip_len(&data).unwrap();
-        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
-        gz.write_all(&data).unwrap();
-        let stream = gz.finish().unwrap();
-        assert_eq!(n, stream.len() as u64);
+        let stream = gzip(&data).unwrap();
         assert!(
-            n < data.len() as u64 / 10,
-            "a periodic input compresses well: {n}"
+            stream.len() < data.len() / 10,
+            "a periodic input compresses well: {}",
+            stream.len()
         );
         let mut back = Vec::new();
         flate2::read::GzDecoder::new(&stream[..])

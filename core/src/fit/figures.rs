@@ -137,6 +137,9 @@ fn study_options(loss: LossKind) -> LayeredFitOptions {
         coarse_block: 0,
         // Their globals' rate decayed from the first step.
         pooled_hold: 0.0,
+        // And their per-texel rates were the single level's.
+        lr_albedo: 0.05,
+        lr_thickness: 0.05,
         loss,
         ..Default::default()
     }

@@ -170,6 +170,22 @@
 //! at their starting values for the first `pooled_hold` of the iterations and only then
 //! decay, to the same `lr_final` at the last step, the per-texel textures decaying from
 //! the first step as before (`BENCHMARKS.md`, "Holding the pooled rates").
+//!
+//! ## Per-texel rates (0.005)
+//! With the coarse level carrying the smooth travel and the globals pooled, what is left
+//! to a texel's own coordinates is its departure from its block: veins, the felt's local
+//! mass. Adam moves every texel by about its rate each step whatever the gradient's
+//! noise, and that jitter is more than texture noise: the photos are fitted *through*
+//! jittered textures, the model is not linear in them, and the globals and blocks settle
+//! where they suit the jittered textures rather than the still ones (from the truth, the
+//! 0.05 of the single-level fit shook the thicknesses by ~10 % and moved the globals
+//! along their valley, where 0.01 did neither; `BENCHMARKS.md`, "the globals' valley").
+//! So the per-texel rates start at 0.005, a tenth of the coarse level's (decaying from
+//! the first step to `lr_final` of that): on the 256-spp layered leaf, against 0.05, the
+//! held-out error against the truth falls from 6.47 / 6.45 % to 4.89 / 4.87 % (two
+//! seeds; the photos' own floor 6.47 / 6.36 %), the back-reflection training residual
+//! from 7.2–7.4 % to 3.4–4.4 % (the truth's 3.4–3.8 %) and every texture error with them
+//! (`BENCHMARKS.md`, "Per-texel rates").
 
 use super::adam::{decay_factor, Adam};
 use super::albedo_init::{LayeredGlobals, LayeredStart, TexelParams};
@@ -265,8 +281,8 @@ impl Default for LayeredFitOptions {
             iterations: 200,
             samples: 4,
             obs_per_texel: 8,
-            lr_albedo: 0.05,
-            lr_thickness: 0.05,
+            lr_albedo: 0.005,
+            lr_thickness: 0.005,
             lr_globals: 0.06,
             lr_final: 0.1,
             loss: LossKind::VarianceWeighted,

@@ -20,7 +20,7 @@ use lamina_web::fit::{Coordinator, Prepared, Session};
 // not one short trajectory's. Over the first steps the one held-out capture's error goes
 // either way (after 8 steps of a 12-step schedule 0.321 → 0.281 at 2 paths per
 // observation, → 0.333 at the default 4; with 16-spp photos, too, it rose); after 20 it
-// has fallen to 0.262 at either count, at the single level's per-texel rates of 0.05). At
+// has fallen to 0.262 at either count, at the single level's per-texel rates of 0.05. At
 // the default per-texel rates (0.005) the textures' travel is the coarse level's, whose
 // 16-texel blocks would cover this 20-texel grid almost whole: blocks of 4 play their part
 // here (0.3213 → 0.3167 after the 20 steps; 0.3218 with blocks of 16).

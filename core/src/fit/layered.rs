@@ -185,7 +185,7 @@
 //! held-out error against the truth falls from 6.47 / 6.45 % to 4.89 / 4.87 % (two
 //! seeds; the photos' own floor 6.47 / 6.36 %), the back-reflection training residual
 //! from 7.2–7.4 % to 3.4–4.4 % (the truth's 3.4–3.8 %) and every texture error with
-//! them but seed 2's front albedo (7.06 → 6.33 %: where g_front stops is not the rate's);
+//! them, seed 2's front albedo least (7.06 → 6.33 %: where g_front stops is not the rate's);
 //! on the 64-spp paper, both seeds' thicknesses come inside 15 % (10.9 / 11.5 and 13.7 /
 //! 14.3 %, from 12.2 / 15.0 and 15.0 / 18.2 %) and the held-out error against the truth
 //! falls 13.84 → 10.09 and 11.57 → 10.68 %, at a lower ior (1.36–1.40 against the

@@ -26,6 +26,23 @@
 //! `pred = ¼ Σ_q F(wi_q, wo_q) · E_q`. The photo is sampled once, at the centre.
 //! A capture whose light or camera lies on different sides of the quarters (a lobe
 //! boundary inside the texel) is not used for that texel.
+//!
+//! # The photo at the texel's scale
+//! The prediction is the texel's mean over its area, with one texture value per texel;
+//! the photo sample must be the same mean, not the radiance at one point. A bilinear
+//! sample averages over about the pixel's box and the bilinear tent (variance
+//! `1/12 + 1/6 = 1/4` px²), which is the texel's own box (variance `t²/12` for a texel
+//! `t` pixels on a side) only while `t` is under about 1.7 px — `--resolution 256` in the
+//! paper rig (1.65 px). A coarser grid sampled that way fits the photos' sub-texel detail
+//! (a highlight on a vein, a texture's grain) as if it were the texel's mean: on the
+//! layered leaf at 64 or 128 texels the layered loss stalled at ten times its level, the
+//! globals ran off (g_front 0.6–0.8 against 0.3) and the held-out error against the
+//! truth was 27–29 % (`BENCHMARKS.md`, "Fits at other resolutions"). So each photo is first
+//! blurred by a Gaussian that adds what is missing, `σ² = t²/12 − 1/4`
+//! ([`texel_prefilter_sigma_px`], per camera at the object plane's centre; none for
+//! smaller texels), within the camera's mask so that no background pixel mixes into the
+//! outline's texels ([`RgbImage::blurred_within`]). The shape refinement's stages blur
+//! their photos at least as much for their own grids (`refine.rs`).
 
 use super::{check_cancel, FitError, Monitor};
 use crate::bundle::{Bundle, LightSpec, ObjectPlane};
@@ -158,6 +175,10 @@ pub struct GatherOptions {
     /// Only texels inside this rectangle are gathered (a tile of a fit split over
     /// workers, [`super::layered::tiles`]); `None`: the whole texture.
     pub region: Option<TexelRect>,
+    /// Whether each photo is first averaged to the texel's footprint in its camera
+    /// ([`texel_prefilter_sigma_px`]; module doc, "The photo at the texel's scale"). Off
+    /// in the shape refinement's stages, whose photos are blurred by their own schedule.
+    pub texel_prefilter: bool,
 }
 
 /// A rectangle of texels: columns `x0..x1`, rows `y0..y1` (half-open).
@@ -183,6 +204,7 @@ impl Default for GatherOptions {
             min_light_cos: 0.1,
             mask_margin_px: 1,
             region: None,
+            texel_prefilter: true,
         }
     }
 }
@@ -476,6 +498,39 @@ pub fn mask_interior(mask: &GrayImage, p: DVec2, margin: usize) -> bool {
     true
 }
 
+/// The Gaussian blur, in pixels, that brings a photo sampled bilinearly at a texel's
+/// centre to the average over the texel (module doc, "The photo at the texel's scale"):
+/// the texel's footprint in `camera`, `t` pixels on a side (the square root of the
+/// projected area of a `w × h` grid's texel at the object plane's centre), is a box of
+/// variance `t²/12`; the sample already averages over the pixel's box and the bilinear
+/// tent, variance `1/12 + 1/6 = 1/4`; the blur adds the difference, none where the texel
+/// is smaller than about 1.7 pixels.
+pub fn texel_prefilter_sigma_px(camera: &Camera, plane: &ObjectPlane, w: usize, h: usize) -> f64 {
+    let (sx, sy) = (
+        (plane.max[0] - plane.min[0]) / w.max(1) as f64,
+        (plane.max[1] - plane.min[1]) / h.max(1) as f64,
+    );
+    let c = DVec3::new(
+        0.5 * (plane.min[0] + plane.max[0]),
+        0.5 * (plane.min[1] + plane.max[1]),
+        0.0,
+    );
+    let span = |d: DVec3| Some(camera.project(c + 0.5 * d)? - camera.project(c - 0.5 * d)?);
+    let (Some(u), Some(v)) = (
+        span(DVec3::new(sx, 0.0, 0.0)),
+        span(DVec3::new(0.0, sy, 0.0)),
+    ) else {
+        return 0.0;
+    };
+    let t2 = (u.x * v.y - u.y * v.x).abs();
+    let var = t2 / 12.0 - 0.25;
+    if var.is_finite() && var > 0.0 {
+        var.sqrt()
+    } else {
+        0.0
+    }
+}
+
 /// Gather the observations of every texel set in `mask` (texture space, the height map's
 /// size) from the captures listed in `captures` (indices into the bundle's captures; the
 /// caller leaves out held-out ones). `height_mm` is the shape.
@@ -501,7 +556,7 @@ pub fn gather(
         capture: u32,
         camera: usize,
         light: &'a LightSpec,
-        image: &'a RgbImage,
+        image: std::borrow::Cow<'a, RgbImage>,
     }
     let mut cameras: Vec<(Camera, &GrayImage)> = Vec::new();
     let mut camera_ids: Vec<&str> = Vec::new();
@@ -536,8 +591,24 @@ pub fn gather(
             capture: k as u32,
             camera: ci,
             light,
-            image,
+            image: std::borrow::Cow::Borrowed(image),
         });
+    }
+    // The photos averaged to the texels' footprint, within each camera's mask.
+    if opts.texel_prefilter {
+        let sigma: Vec<f64> = cameras
+            .iter()
+            .map(|(cam, _)| texel_prefilter_sigma_px(cam, &m.object_plane, w, h))
+            .collect();
+        if sigma.iter().any(|&s| s > 0.0) {
+            crate::par::for_each_indexed(&mut views, |_, v| {
+                let (s, cmask) = (sigma[v.camera], cameras[v.camera].1);
+                if s > 0.0 && !monitor.cancelled() {
+                    v.image = std::borrow::Cow::Owned(v.image.blurred_within(cmask, s));
+                }
+            });
+            check_cancel(monitor)?;
+        }
     }
 
     // One row of texels per task: (texel, its observations).
@@ -587,7 +658,7 @@ pub fn gather(
                     surface.visible(xq, nq, p)
                 };
                 if let Some(o) =
-                    observe_texel(v.light, v.image, &g, eye, px, opts.min_light_cos, lit)
+                    observe_texel(v.light, &v.image, &g, eye, px, opts.min_light_cos, lit)
                 {
                     list.push(o.to_obs(v.capture));
                 }
@@ -779,5 +850,87 @@ mod tests {
         let rel = (num / den).sqrt();
         eprintln!("relative RMS mismatch {rel}, {} obs", o.obs.len());
         assert!(rel < 0.05, "relative RMS mismatch {rel}");
+    }
+
+    #[test]
+    fn the_texel_prefilter_is_the_texels_box_less_the_samples_own_footprint() {
+        // The paper rig at full size (612 × 512, f = 1150 px, 300 mm away) over a
+        // 100 × 110 mm plane: a texel of a 64-texel-high grid is 1.72 mm, 6.59 px head-on
+        // and by |cos θ| less in area for a camera tilted by θ; the sample's own footprint
+        // (variance 1/4 px²) is taken off the box's `t²/12`. At 256 texels (1.65 px) the
+        // texel is smaller than the sample's footprint: no blur.
+        let rig = crate::rig::builtin_rig("paper").unwrap();
+        let plane = ObjectPlane {
+            min: [-50.0, -55.0],
+            max: [50.0, 55.0],
+        };
+        for spec in &rig.cameras {
+            let cam = Camera::from_spec(spec).unwrap();
+            let (w, h) = crate::fit::pipeline::texture_size(&plane, 64);
+            let t0 = 110.0 / h as f64 * spec.fx / 300.0;
+            let cos = cam.forward_world().z.abs();
+            let want = (t0 * t0 * cos / 12.0 - 0.25).sqrt();
+            let got = texel_prefilter_sigma_px(&cam, &plane, w, h);
+            assert!(
+                (got - want).abs() < 0.01 * want,
+                "{}: {got} px, want {want}",
+                spec.id
+            );
+            let (w, h) = crate::fit::pipeline::texture_size(&plane, 256);
+            assert_eq!(
+                texel_prefilter_sigma_px(&cam, &plane, w, h),
+                0.0,
+                "{}",
+                spec.id
+            );
+            // The shape refinement of a 256-texel fit: its stages' 2 and 1 px of blur
+            // already cover their grids' texels (a quarter and a half of 256), so their
+            // photos are blurred as before.
+            for stage in &crate::fit::refine::RefineOptions::default().stages {
+                let ds = stage.downsample.max(1);
+                let need = texel_prefilter_sigma_px(&cam, &plane, w / ds, h / ds);
+                assert!(need <= stage.blur_px, "{}: 1/{ds}: {need} px", spec.id);
+            }
+        }
+    }
+
+    #[test]
+    fn a_prefiltered_photo_is_sampled_at_the_texels_scale() {
+        // A pixel checker (1 and 3) in place of every photo, seen on a 16-texel grid
+        // (texels of about 9 px in these 204 × 170 cameras): sampled bilinearly at the
+        // texels' centres it gives anything from 1 to 3, averaged to the texel's
+        // footprint (within the camera's mask) the checker's mean, 2.
+        let mut p = testkit::problem(crate::material::ModelKind::Basic, 16, 1);
+        for img in &mut p.bundle.images {
+            for y in 0..img.height {
+                for x in 0..img.width {
+                    img.set(x, y, if (x + y) % 2 == 0 { [1.0; 3] } else { [3.0; 3] });
+                }
+            }
+        }
+        let all: Vec<usize> = (0..p.bundle.manifest.captures.len()).collect();
+        let spread = |prefilter: bool| {
+            let opts = GatherOptions {
+                texel_prefilter: prefilter,
+                ..Default::default()
+            };
+            let o = gather(
+                &p.bundle,
+                &p.truth.height_mm,
+                &p.truth.mask,
+                &all,
+                &opts,
+                &crate::fit::Silent,
+            )
+            .unwrap();
+            assert!(o.obs.len() > 100, "{} observations", o.obs.len());
+            o.obs
+                .iter()
+                .map(|ob| (f64::from(ob.radiance[0]) - 2.0).abs())
+                .fold(0.0, f64::max)
+        };
+        let (on, off) = (spread(true), spread(false));
+        assert!(on < 0.05, "prefiltered: {on} off the mean");
+        assert!(off > 0.3, "point samples: only {off} off the mean");
     }
 }

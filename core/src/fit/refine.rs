@@ -40,7 +40,12 @@
 //! because the loss is stiff in the normals: a strongly smoothed fine stage can only move
 //! low frequencies, and it then bends the whole shape to ease errors it cannot reach.
 //! Each stage's step size decays geometrically (Adam's normalised steps otherwise keep
-//! jittering at the step size, a random walk where the gradient is mostly noise).
+//! jittering at the step size, a random walk where the gradient is mostly noise). A
+//! stage's photos are blurred by its `blur_px`, or by more where its texels are larger in
+//! a camera than the blur covers (`obs`, "The photo at the texel's scale": the blur the
+//! material phases' gather adds for that grid). At `--resolution 256` in the paper rig
+//! the schedule's 2 and 1 px already exceed it (1.8 and 0.8 px at the stages' 64 and
+//! 128 texels); at 64 the stages' 16, 32 and 64 texels need 7.7, 3.7 and 1.8 px.
 //!
 //! # The overall height
 //! Every texel's gradient carries a small share of the sheet's overall height (how the
@@ -62,8 +67,8 @@ use super::adam::{decay_factor, Adam};
 use super::basic::{frame_coefficients, BasicGlobals};
 use super::loss::{median_radiance, LossKind};
 use super::obs::{
-    gather, lobe_of_sides, quarter_corners, quarter_frame, GatherOptions, QuarterPatch, DA_WEIGHTS,
-    DB_WEIGHTS, FRAMES, Z_WEIGHTS,
+    gather, lobe_of_sides, quarter_corners, quarter_frame, texel_prefilter_sigma_px, GatherOptions,
+    QuarterPatch, DA_WEIGHTS, DB_WEIGHTS, FRAMES, Z_WEIGHTS,
 };
 use super::sparse::{GridGraph, SpdSolver};
 use super::{check_cancel, FitError, Monitor};
@@ -79,7 +84,8 @@ use glam::DVec3;
 pub struct Stage {
     /// The height map is refined at `1/downsample` of the target resolution.
     pub downsample: usize,
-    /// Gaussian blur of the photos, pixels (standard deviation).
+    /// Gaussian blur of the photos, pixels (standard deviation); more where the stage's
+    /// texels need it (module doc, "Coarse to fine").
     pub blur_px: f64,
     /// Large-steps smoothing length, mm: `λ = (smoothing_mm / texel size)²`, so a stage
     /// smooths the same physical scale whatever its resolution.
@@ -146,7 +152,10 @@ impl Default for RefineOptions {
             regather_every: 5,
             globals: BasicGlobals::default(),
             loss: LossKind::VarianceWeighted,
-            gather: GatherOptions::default(),
+            gather: GatherOptions {
+                texel_prefilter: false,
+                ..Default::default()
+            },
             fd_step_mm: 1e-3,
             lr_final: 0.2,
             anchor_weight: 0.0,
@@ -163,42 +172,6 @@ pub struct RefineResult {
     pub losses: Vec<f64>,
     /// Index into `losses` where each stage starts.
     pub stage_starts: Vec<usize>,
-}
-
-/// Gaussian blur (separable, ±3σ, clamped borders) of an RGB image.
-pub fn blur(img: &RgbImage, sigma_px: f64) -> RgbImage {
-    if sigma_px <= 0.0 {
-        return img.clone();
-    }
-    let r = (3.0 * sigma_px).ceil() as i64;
-    let k: Vec<f32> = (-r..=r)
-        .map(|d| (-(d * d) as f64 / (2.0 * sigma_px * sigma_px)).exp() as f32)
-        .collect();
-    let ksum: f32 = k.iter().sum();
-    let (w, h) = (img.width as i64, img.height as i64);
-    let pass = |src: &RgbImage, horizontal: bool| {
-        let mut out = RgbImage::new(img.width, img.height);
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = [0.0f32; 3];
-                for (t, kv) in k.iter().enumerate() {
-                    let d = t as i64 - r;
-                    let (sx, sy) = if horizontal {
-                        ((x + d).clamp(0, w - 1), y)
-                    } else {
-                        (x, (y + d).clamp(0, h - 1))
-                    };
-                    let p = src.get(sx as usize, sy as usize);
-                    for c in 0..3 {
-                        acc[c] += kv * p[c];
-                    }
-                }
-                out.set(x as usize, y as usize, acc.map(|a| a / ksum));
-            }
-        }
-        out
-    };
-    pass(&pass(img, true), false)
 }
 
 /// `src` resampled (bilinear in texture coordinates, clamped) to `w × h` over the same
@@ -617,15 +590,26 @@ pub fn refine_height(
         let (w, h) = ((w_full / ds).max(4), (h_full / ds).max(4));
         let mut heights_img = resample_height(&current, w, h);
         let smask = resample_mask(mask, w, h);
-        // Blurred photos for this stage (a bundle sharing the manifest).
+        // Blurred photos for this stage (a bundle sharing the manifest): the stage's blur,
+        // or more where the stage's texels are larger than it in a camera (the gather's
+        // texel prefilter, `obs::texel_prefilter_sigma_px`, for this stage's grid).
         let mut images: Vec<RgbImage> = vec![RgbImage::new(1, 1); bundle.images.len()];
         {
-            let wanted: Vec<bool> = (0..bundle.images.len())
-                .map(|k| captures.contains(&k))
+            let sigma: Vec<Option<f64>> = (0..bundle.images.len())
+                .map(|k| {
+                    let cap = m.captures.get(k).filter(|_| captures.contains(&k))?;
+                    let texel = cameras
+                        .iter()
+                        .find(|(id, _)| *id == cap.camera)
+                        .map_or(0.0, |(_, cam)| {
+                            texel_prefilter_sigma_px(cam, &m.object_plane, w, h)
+                        });
+                    Some(stage.blur_px.max(texel))
+                })
                 .collect();
             crate::par::for_each_indexed(&mut images, |k, out| {
-                if wanted[k] {
-                    *out = blur(&bundle.images[k], stage.blur_px);
+                if let Some(s) = sigma[k] {
+                    *out = bundle.images[k].blurred(s);
                 }
             });
         }

@@ -17,14 +17,12 @@ use lamina_core::material::ModelKind;
 use lamina_web::fit::{Coordinator, Prepared, Session};
 
 // Twenty steps of a 24-step schedule: long enough that the held-out check is the fit's and
-// not one short trajectory's. Over the first steps the one held-out capture's error goes
-// either way (after 8 steps of a 12-step schedule 0.321 → 0.281 at 2 paths per
-// observation, → 0.333 at the default 4; with 16-spp photos, too, it rose); after 20 it
-// has fallen to 0.262 at either count, at the single level's per-texel rates of 0.05. At
-// the default per-texel rates (0.005) the textures' travel is the coarse level's, whose
-// 16-texel blocks would cover this 20-texel grid almost whole: blocks of 4 play their part
-// here (0.3213 → 0.3167 after the 20 steps; 0.3218 with blocks of 16).
-const OPTIONS: &str = r#"{"iterations": 24, "obs_per_texel": 0, "globals_fraction": 0.5, "variance_samples": 4, "tv_weight": 0.05, "coarse_block": 4}"#;
+// not one short trajectory's (over the first steps the one held-out capture's error goes
+// either way). After the 20 it falls 0.241 → 0.172 at the defaults. Before the gather
+// averaged each photo to the texel's footprint (this grid's texels are 3.3 px), the
+// default 16-texel coarse blocks left it at 0.3213 → 0.3218 and the test needed blocks of
+// 4; it no longer does (0.1725 with them).
+const OPTIONS: &str = r#"{"iterations": 24, "obs_per_texel": 0, "globals_fraction": 0.5, "variance_samples": 4, "tv_weight": 0.05}"#;
 /// Steps of the first run, before the checkpoint is taken up again.
 const STEPS: usize = 20;
 

@@ -836,6 +836,12 @@ pub struct LayeredState {
     /// The steps not applied, their losses outliers (`LayeredFitOptions::outlier_loss_ratio`).
     #[serde(default)]
     pub skipped: Vec<usize>,
+    /// The globals before each step, beside `losses` (`globals_path[i]` is where step `i`
+    /// started; the last step's result is [`LayeredState::globals`]): whether the globals
+    /// have settled or are still travelling is read off it (`lamina fit`'s `globals.svg`).
+    /// Absent from older checkpoints: empty, and a resumed one holds only the steps since.
+    #[serde(default)]
+    pub globals_path: Vec<LayeredGlobals>,
 }
 
 impl LayeredState {
@@ -987,6 +993,7 @@ pub fn start_with(
         coarse_grid: None,
         keyed_by_texel,
         skipped: Vec::new(),
+        globals_path: Vec::new(),
     };
     state.stats = measure_stats(&state, obs, opts, monitor)?;
     Ok(state)
@@ -1405,6 +1412,7 @@ pub fn step(
     }
     state.iteration += 1;
     state.losses.push(loss);
+    state.globals_path.push(globals_of(&theta.2));
     monitor.progress(
         "layered",
         state.iteration as u64,
@@ -2025,6 +2033,12 @@ pub(crate) mod tests {
         let fit = resume(&mut back, &o, &opts, &Silent).unwrap();
         assert_eq!(back.iteration, 6);
         assert_eq!(fit.losses.len(), 6);
+        // The globals' path went through the checkpoint: one entry per step, the first
+        // the start's, the fourth where the resumed run began.
+        assert_eq!(back.globals_path.len(), 6);
+        let started = start(&o, &init, &opts, &Silent).unwrap();
+        assert_eq!(back.globals_path[0], started.globals());
+        assert_eq!(back.globals_path[3], state.globals());
         assert_eq!(back.stats().len(), o.obs.len());
         // A state made for other observations is refused.
         let (mut o2, _) = tiny();

@@ -651,7 +651,7 @@ pub fn run(args: Args) -> Result<()> {
                     state.skipped
                 );
             }
-            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals, "skipped_steps": state.skipped});
+            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals, "skipped_steps": state.skipped, "globals_path": globals_path(&state)});
             if !start_record.is_null() {
                 rec["start"] = start_record;
             }
@@ -789,6 +789,11 @@ pub fn run(args: Args) -> Result<()> {
     record["training"] = training;
     material.fit = record;
     plot_losses(&ck.phases, &report.join("loss.svg"))?;
+    let truth_globals = truth
+        .as_ref()
+        .filter(|t| t.model == ModelKind::Layered)
+        .map(|t| &t.globals);
+    plot_globals(&ck.phases, truth_globals, &report.join("globals.svg"))?;
     io::write_material_path(&material, &args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!(
@@ -903,6 +908,112 @@ fn print_texture_errors(record: &serde_json::Value) {
     }
 }
 
+/// The layered phase's globals along its steps, for its record: `from` (the step the path
+/// begins at: 0, or later for a run resumed from a checkpoint that predates the path), and
+/// per global its value before each step and after the last.
+fn globals_path(state: &LayeredState) -> serde_json::Value {
+    let from = state.iteration.saturating_sub(state.globals_path.len());
+    let points: Vec<[f64; 5]> = state
+        .globals_path
+        .iter()
+        .chain(std::iter::once(&state.globals()))
+        .map(|g| g.to_array())
+        .collect();
+    let mut rec = json!({ "from": from });
+    for (q, name) in ModelKind::Layered.global_names().iter().enumerate() {
+        rec[*name] = json!(points.iter().map(|p| p[q]).collect::<Vec<f64>>());
+    }
+    rec
+}
+
+/// The layered phase's globals against the step (`globals_path` of its record), one
+/// panel each, with the truth's value where a simulated bundle's truth is known: whether
+/// they have settled or were still travelling when the phase ended. Nothing is written
+/// without a layered record that holds a path.
+fn plot_globals(
+    phases: &[serde_json::Value],
+    truth: Option<&std::collections::BTreeMap<String, f64>>,
+    path: &Path,
+) -> Result<()> {
+    use plotters::prelude::*;
+    let Some(rec) = phases
+        .iter()
+        .rev()
+        .find(|p| p.get("phase").and_then(|v| v.as_str()) == Some("layered"))
+        .and_then(|p| p.get("globals_path"))
+    else {
+        return Ok(());
+    };
+    let from = rec.get("from").and_then(|v| v.as_u64()).unwrap_or(0) as usize;
+    let names = ModelKind::Layered.global_names();
+    let curves: Vec<(&str, Vec<f64>)> = names
+        .iter()
+        .filter_map(|n| {
+            let v: Vec<f64> = rec
+                .get(*n)?
+                .as_array()?
+                .iter()
+                .filter_map(|x| x.as_f64())
+                .collect();
+            (v.len() >= 2 && v.iter().all(|x| x.is_finite())).then_some((*n, v))
+        })
+        .collect();
+    if curves.len() != names.len() {
+        return Ok(());
+    }
+    let plot_err = |e: &dyn std::fmt::Display| anyhow::anyhow!("plot: {e}");
+    let mut svg = String::new();
+    {
+        let root =
+            SVGBackend::with_string(&mut svg, (900, 170 * curves.len() as u32)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| plot_err(&e))?;
+        let areas = root.split_evenly((curves.len(), 1));
+        for (area, (name, v)) in areas.iter().zip(&curves) {
+            let t = truth.and_then(|t| t.get(*name)).copied();
+            let (mut lo, mut hi) = v
+                .iter()
+                .chain(t.as_ref())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                    (a.min(*x), b.max(*x))
+                });
+            let pad = 0.08 * (hi - lo).max(1e-3 * hi.abs().max(1e-3));
+            (lo, hi) = (lo - pad, hi + pad);
+            let last = from + v.len() - 1;
+            let caption = match t {
+                Some(t) => format!("{name}: {:.3} at the end (truth {t:.3})", v[v.len() - 1]),
+                None => format!("{name}: {:.3} at the end", v[v.len() - 1]),
+            };
+            let mut chart = ChartBuilder::on(area)
+                .caption(caption, ("sans-serif", 16))
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(60)
+                .build_cartesian_2d(from..last.max(from + 1), lo..hi)
+                .map_err(|e| plot_err(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc("layered step")
+                .y_labels(5)
+                .draw()
+                .map_err(|e| plot_err(&e))?;
+            if let Some(t) = t {
+                chart
+                    .draw_series(LineSeries::new([(from, t), (last, t)], RED.stroke_width(1)))
+                    .map_err(|e| plot_err(&e))?;
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    v.iter().enumerate().map(|(i, x)| (from + i, *x)),
+                    &BLUE,
+                ))
+                .map_err(|e| plot_err(&e))?;
+        }
+        root.present().map_err(|e| plot_err(&e))?;
+    }
+    write_file_atomic(path, svg.as_bytes())?;
+    Ok(())
+}
+
 /// The loss curve of every phase (log scale), as an SVG.
 fn plot_losses(phases: &[serde_json::Value], path: &Path) -> Result<()> {
     use plotters::prelude::*;
@@ -994,6 +1105,40 @@ mod tests {
             (n.relative_rmse_scale_removed - n.relative_rmse).abs() < 1e-9,
             "{n:?}"
         );
+    }
+
+    /// The globals' plot has a panel per global, captioned with its end value and the
+    /// truth's, and is not written for a fit without a layered path.
+    #[test]
+    fn the_globals_plot_shows_each_global_against_the_truth() {
+        let state_path = |g: f64| -> Vec<f64> { (0..=10).map(|i| g * i as f64 / 10.0).collect() };
+        let mut rec = json!({"from": 0});
+        for (q, name) in ModelKind::Layered.global_names().iter().enumerate() {
+            rec[*name] = json!(state_path(0.1 * (q + 1) as f64));
+        }
+        let phases = vec![
+            json!({"phase": "basic", "losses": [0.2, 0.1]}),
+            json!({"phase": "layered", "losses": vec![0.1; 10], "globals_path": rec}),
+        ];
+        let truth: std::collections::BTreeMap<String, f64> =
+            [("g_front".to_string(), 0.3)].into_iter().collect();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("globals.svg");
+        plot_globals(&phases, Some(&truth), &path).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            svg.contains("g_front: 0.300 at the end (truth 0.300)"),
+            "{svg}"
+        );
+        assert!(svg.contains("ior: 0.500 at the end\n<"), "{svg}");
+        for name in ModelKind::Layered.global_names() {
+            assert!(svg.contains(&format!("{name}: ")), "no panel for {name}");
+        }
+        // A basic fit (no layered record) and an older record without a path: no plot.
+        let none = dir.path().join("none.svg");
+        plot_globals(&phases[..1], None, &none).unwrap();
+        plot_globals(&[json!({"phase": "layered", "losses": [0.1]})], None, &none).unwrap();
+        assert!(!none.exists());
     }
 
     /// A phase whose loss moves by a few per cent still gets a readable axis: plotters'

@@ -407,6 +407,9 @@ pub struct TileCoordinator {
     /// Adam of the coarse level's block offsets (made at the first step that uses one).
     #[serde(default)]
     adam_coarse: Option<Adam>,
+    /// The globals before each step, beside `losses` (as `LayeredState::globals_path`).
+    #[serde(default)]
+    pub globals_path: Vec<LayeredGlobals>,
 }
 
 impl TileCoordinator {
@@ -426,6 +429,7 @@ impl TileCoordinator {
             scale: median_radiance(radiances),
             total_texels,
             adam_coarse: None,
+            globals_path: Vec::new(),
         }
     }
 
@@ -463,6 +467,7 @@ impl TileCoordinator {
         let it = self.iteration;
         // As the whole fit's `step`: an outlying step is not applied, only recorded.
         let skip = is_outlier_step(loss, &self.losses, opts.outlier_loss_ratio);
+        let before = self.globals();
         let coarse = if skip {
             Vec::new()
         } else {
@@ -471,6 +476,7 @@ impl TileCoordinator {
         self.iteration += 1;
         self.losses.push(loss);
         self.objective.push(loss + tv);
+        self.globals_path.push(before);
         Ok(TileApply {
             iteration: it,
             norm,
@@ -1076,6 +1082,14 @@ mod tests {
         assert_eq!(coord.losses.len(), steps);
         for (a, b) in coord.theta_globals.iter().zip(&whole.theta_globals) {
             close(*a, *b, "global");
+        }
+        // The globals' paths too: one entry per step, each where that step started.
+        assert_eq!(coord.globals_path.len(), steps);
+        assert_eq!(whole.globals_path.len(), steps);
+        for (a, b) in coord.globals_path.iter().zip(&whole.globals_path) {
+            for (x, y) in a.to_array().iter().zip(b.to_array()) {
+                close(*x, y, "globals' path");
+            }
         }
         let mut moved = 0.0f64;
         for (to, f) in &tiles {

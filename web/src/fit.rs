@@ -24,7 +24,7 @@ use lamina_core::fit::layered::tiles::{
     TilePartial, TileStep,
 };
 use lamina_core::fit::layered::tiles::{summed_start, PreparedTile, StartScore};
-use lamina_core::fit::layered::LayeredFitOptions;
+use lamina_core::fit::layered::{globals_path_record, LayeredFitOptions};
 use lamina_core::fit::obs::TexelRect;
 use lamina_core::fit::Silent;
 use lamina_core::material::Material;
@@ -386,14 +386,17 @@ impl Coordinator {
         json(&self.inner.globals())
     }
 
-    /// `{iteration, losses, objective, globals}`.
+    /// `{iteration, losses, objective, globals, globals_path}` (the last as `lamina fit`'s
+    /// record holds it, [`globals_path_record`]).
     pub fn progress(&self) -> Result<String, String> {
+        let globals = self.inner.globals();
         json(&serde_json::json!({
             "iteration": self.inner.iteration,
             "iterations": self.opts.iterations,
             "losses": self.inner.losses,
             "objective": self.inner.objective,
-            "globals": self.inner.globals(),
+            "globals": globals,
+            "globals_path": globals_path_record(&self.inner.globals_path, &globals, self.inner.iteration),
         }))
     }
 

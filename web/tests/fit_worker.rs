@@ -100,6 +100,12 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
     let l = fitdata::f64s(&p["losses"]);
     assert_eq!(l.len(), 6);
     assert!(l[5] < l[0], "losses {l:?}");
+    // The globals' path, as `lamina fit` records it: where each step started, then now.
+    let path = &p["globals_path"];
+    assert_eq!(path["from"], 0, "{path}");
+    let ior = fitdata::f64s(&path["ior"]);
+    assert_eq!(ior.len(), 7, "{path}");
+    assert_eq!(ior[6], p["globals"]["ior"].as_f64().unwrap(), "{path}");
     let h: serde_json::Value = serde_json::from_str(&ok(workers[0].holdout(4))).unwrap();
     assert!(h["den"].as_f64().unwrap() > 0.0, "{h}");
     // A checkpoint taken up again continues from its iteration.

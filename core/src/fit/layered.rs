@@ -1539,6 +1539,33 @@ impl LayeredFit {
     }
 }
 
+/// The globals' path as a fit record holds it (the layered phase's `globals_path`, in
+/// `lamina fit`'s record and the page's refined material alike): `from`, the step the
+/// path begins at (0, or later where a run was resumed from a checkpoint older than the
+/// path), and per global by name its value before each step of `path` and then `now`'s,
+/// the value after the last step taken (`iteration` of them).
+pub fn globals_path_record(
+    path: &[LayeredGlobals],
+    now: &LayeredGlobals,
+    iteration: usize,
+) -> serde_json::Value {
+    let points: Vec<[f64; 5]> = path
+        .iter()
+        .chain(std::iter::once(now))
+        .map(|g| g.to_array())
+        .collect();
+    let mut rec = serde_json::Map::new();
+    rec.insert(
+        "from".into(),
+        serde_json::Value::from(iteration.saturating_sub(path.len())),
+    );
+    for (q, name) in ModelKind::Layered.global_names().iter().enumerate() {
+        let v: Vec<f64> = points.iter().map(|p| p[q]).collect();
+        rec.insert((*name).to_string(), serde_json::Value::from(v));
+    }
+    serde_json::Value::Object(rec)
+}
+
 /// For every texel of the grid, the index (into `obs.texels`) of the nearest observed
 /// texel by breadth-first search over 4-neighbours; `None` only when nothing is observed.
 pub fn nearest_observed(obs: &Observations) -> Vec<Option<u32>> {
@@ -2039,6 +2066,16 @@ pub(crate) mod tests {
         let started = start(&o, &init, &opts, &Silent).unwrap();
         assert_eq!(back.globals_path[0], started.globals());
         assert_eq!(back.globals_path[3], state.globals());
+        // As a record: from step 0, seven values of each global, the last the state's.
+        let rec = globals_path_record(&back.globals_path, &back.globals(), back.iteration);
+        assert_eq!(rec["from"], 0);
+        let g_back = rec["g_back"].as_array().unwrap();
+        assert_eq!(g_back.len(), 7);
+        assert_eq!(g_back[6].as_f64(), Some(back.globals().g_back));
+        // A run resumed at step 3 from a checkpoint without a path holds steps 3 to 5.
+        let rec = globals_path_record(&back.globals_path[3..], &back.globals(), 6);
+        assert_eq!(rec["from"], 3);
+        assert_eq!(rec["ior"].as_array().unwrap().len(), 4);
         assert_eq!(back.stats().len(), o.obs.len());
         // A state made for other observations is refused.
         let (mut o2, _) = tiny();

@@ -651,7 +651,7 @@ pub fn run(args: Args) -> Result<()> {
                     state.skipped
                 );
             }
-            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals, "skipped_steps": state.skipped, "globals_path": globals_path(&state)});
+            let mut rec = json!({"phase": "layered", "seconds": secs, "losses": lf.losses, "iterations": it.layered, "globals": lf.globals, "skipped_steps": state.skipped, "globals_path": layered::globals_path_record(&state.globals_path, &lf.globals, state.iteration)});
             if !start_record.is_null() {
                 rec["start"] = start_record;
             }
@@ -906,24 +906,6 @@ fn print_texture_errors(record: &serde_json::Value) {
             pct(&record["texture_relative_rmse_scale_removed"][name]),
         );
     }
-}
-
-/// The layered phase's globals along its steps, for its record: `from` (the step the path
-/// begins at: 0, or later for a run resumed from a checkpoint that predates the path), and
-/// per global its value before each step and after the last.
-fn globals_path(state: &LayeredState) -> serde_json::Value {
-    let from = state.iteration.saturating_sub(state.globals_path.len());
-    let points: Vec<[f64; 5]> = state
-        .globals_path
-        .iter()
-        .chain(std::iter::once(&state.globals()))
-        .map(|g| g.to_array())
-        .collect();
-    let mut rec = json!({ "from": from });
-    for (q, name) in ModelKind::Layered.global_names().iter().enumerate() {
-        rec[*name] = json!(points.iter().map(|p| p[q]).collect::<Vec<f64>>());
-    }
-    rec
 }
 
 /// The layered phase's globals against the step (`globals_path` of its record), one

@@ -166,7 +166,7 @@ export function setupFit(app, showError) {
     const record = JSON.stringify({
       tool: "lamina page fit", phase: "layered", iterations: coord.iteration(), losses: fit.losses,
       holdout_rmse: last ? last.rmse : null, holdout_kind: "texture-space relative RMSE of held-out observations",
-      workers: tiles.length, start: fit.start ?? null, globals_path: JSON.parse(coord.progress()).globals_path,
+      workers: tiles.length, start: fit.start ?? null, globals_path: JSON.parse(coord.globalsPath()),
     });
     const r = await tiles[0].call("material", { material: inputs.material, texels, params, globals: coord.globals(), record },
       [texels.buffer, params.buffer]);

@@ -386,18 +386,25 @@ impl Coordinator {
         json(&self.inner.globals())
     }
 
-    /// `{iteration, losses, objective, globals, globals_path}` (the last as `lamina fit`'s
-    /// record holds it, [`globals_path_record`]).
+    /// `{iteration, losses, objective, globals}`.
     pub fn progress(&self) -> Result<String, String> {
-        let globals = self.inner.globals();
         json(&serde_json::json!({
             "iteration": self.inner.iteration,
             "iterations": self.opts.iterations,
             "losses": self.inner.losses,
             "objective": self.inner.objective,
-            "globals": globals,
-            "globals_path": globals_path_record(&self.inner.globals_path, &globals, self.inner.iteration),
+            "globals": self.inner.globals(),
         }))
+    }
+
+    /// The globals' path as `lamina fit`'s record holds it ([`globals_path_record`]), for
+    /// the refined material's record (not part of every step's [`Self::progress`]).
+    pub fn globals_path(&self) -> Result<String, String> {
+        json(&globals_path_record(
+            &self.inner.globals_path,
+            &self.inner.globals(),
+            self.inner.iteration,
+        ))
     }
 
     pub fn state(&self) -> Result<String, String> {
@@ -589,6 +596,10 @@ pub mod bindings {
         }
         pub fn progress(&self) -> Result<String, JsError> {
             self.c.progress().map_err(e)
+        }
+        #[wasm_bindgen(js_name = globalsPath)]
+        pub fn globals_path(&self) -> Result<String, JsError> {
+            self.c.globals_path().map_err(e)
         }
         pub fn state(&self) -> Result<String, JsError> {
             self.c.state().map_err(e)

@@ -101,7 +101,7 @@ fn a_tiled_fit_runs_in_a_dedicated_worker() {
     assert_eq!(l.len(), 6);
     assert!(l[5] < l[0], "losses {l:?}");
     // The globals' path, as `lamina fit` records it: where each step started, then now.
-    let path = &p["globals_path"];
+    let path: serde_json::Value = serde_json::from_str(&ok(coord.globals_path())).unwrap();
     assert_eq!(path["from"], 0, "{path}");
     let ior = fitdata::f64s(&path["ior"]);
     assert_eq!(ior.len(), 7, "{path}");

@@ -1549,21 +1549,16 @@ pub fn globals_path_record(
     now: &LayeredGlobals,
     iteration: usize,
 ) -> serde_json::Value {
-    let points: Vec<[f64; 5]> = path
-        .iter()
-        .chain(std::iter::once(now))
-        .map(|g| g.to_array())
-        .collect();
-    let mut rec = serde_json::Map::new();
-    rec.insert(
-        "from".into(),
-        serde_json::Value::from(iteration.saturating_sub(path.len())),
-    );
+    let mut rec = serde_json::json!({ "from": iteration.saturating_sub(path.len()) });
     for (q, name) in ModelKind::Layered.global_names().iter().enumerate() {
-        let v: Vec<f64> = points.iter().map(|p| p[q]).collect();
-        rec.insert((*name).to_string(), serde_json::Value::from(v));
+        let v: Vec<f64> = path
+            .iter()
+            .chain(std::iter::once(now))
+            .map(|g| g.to_array()[q])
+            .collect();
+        rec[*name] = serde_json::Value::from(v);
     }
-    serde_json::Value::Object(rec)
+    rec
 }
 
 /// For every texel of the grid, the index (into `obs.texels`) of the nearest observed

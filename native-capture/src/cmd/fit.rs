@@ -928,6 +928,8 @@ fn plot_globals(
     };
     let from = rec.get("from").and_then(|v| v.as_u64()).unwrap_or(0) as usize;
     let names = ModelKind::Layered.global_names();
+    // Every value a number (a JSON null, for one that was not finite, would misalign the
+    // steps: no plot then), and at least one step.
     let curves: Vec<(&str, Vec<f64>)> = names
         .iter()
         .filter_map(|n| {
@@ -935,9 +937,9 @@ fn plot_globals(
                 .get(*n)?
                 .as_array()?
                 .iter()
-                .filter_map(|x| x.as_f64())
-                .collect();
-            (v.len() >= 2 && v.iter().all(|x| x.is_finite())).then_some((*n, v))
+                .map(|x| x.as_f64())
+                .collect::<Option<_>>()?;
+            (v.len() >= 2).then_some((*n, v))
         })
         .collect();
     if curves.len() != names.len() {
@@ -1120,6 +1122,10 @@ mod tests {
         let none = dir.path().join("none.svg");
         plot_globals(&phases[..1], None, &none).unwrap();
         plot_globals(&[json!({"phase": "layered", "losses": [0.1]})], None, &none).unwrap();
+        // Nor for a path with a value that is not a number: its steps would not line up.
+        let mut holed = phases[1].clone();
+        holed["globals_path"]["ior"][4] = serde_json::Value::Null;
+        plot_globals(&[holed], None, &none).unwrap();
         assert!(!none.exists());
     }
 
